@@ -9,9 +9,10 @@ DEMO_BANK ?= $(CURDIR)/.demo-bank
 
 .PHONY: venv demo bank-demo test lint bench clean
 
-$(VENV)/.installed-$(EXTRAS): pyproject.toml constraints.txt
+$(VENV)/.installed-$(EXTRAS): pyproject.toml constraints.txt requirements-minestudio.txt
 	@test -x $(PY) || $$(scripts/find-python) -m venv $(VENV)
 	$(PY) -m pip install $(PIP_FLAGS) -e '.[$(EXTRAS)]'
+	$(PY) -m pip install $(PIP_FLAGS) --no-deps -r requirements-minestudio.txt
 	@touch $@
 
 venv: $(VENV)/.installed-$(EXTRAS)

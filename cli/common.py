@@ -38,7 +38,9 @@ def print_json(obj: Any) -> None:
 
 
 def fail(err: GoalbankError) -> None:
-    err_console.print(f"[bold red]error:[/] {err.message}", highlight=False)
+    from rich.markup import escape  # messages name extras such as goalbank[minecraft]
+
+    err_console.print(f"[bold red]error:[/] {escape(err.message)}", highlight=False)
     if err.hint:
-        err_console.print(f"[yellow]hint:[/] {err.hint}", highlight=False)
+        err_console.print(f"[yellow]hint:[/] {escape(err.hint)}", highlight=False)
     raise typer.Exit(err.exit_code)

@@ -19,18 +19,28 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def tasks(tasks_dir: TasksDirOption = None, json_out: JsonOption = False) -> None:
         """List task specs and what each needs (adapter, extras, weights)."""
-        from goalbank.registry import get_family
+        from goalbank.errors import GoalbankError
+        from goalbank.registry import families, get_family
         from goalbank.tasks import available_tasks, load_task_file
 
         rows = []
+        all_families = families()
         for name, path in sorted(available_tasks(tasks_dir).items()):
             spec = load_task_file(path)
             fam = get_family(spec.family)
             missing = fam.missing()
+            if not missing and fam.preflight:
+                try:  # e.g. the Minecraft engine, Java, a virtual display
+                    fam.check_ready(spec)
+                except GoalbankError as e:
+                    missing = [e.message.split(": ", 1)[-1]]
+            also = sorted(n for n, f in all_families.items() if f.env == fam.env and n != fam.name)
             rows.append(
                 {
                     "name": name,
                     "family": spec.family,
+                    "also_runs_with": also,
+                    "ranking": spec.ranking,
                     "metric": spec.metric,
                     "max_steps": spec.max_steps,
                     "prompt": spec.prompt.get("text", spec.prompt.get("path")),
@@ -46,6 +56,8 @@ def register(app: typer.Typer) -> None:
             )
         if json_out:
             return print_json(rows)
+        from rich.markup import escape
+
         table = Table(title="tasks")
         for col in ("task", "adapter", "metric", "prompt", "needs", "ready"):
             table.add_column(col, overflow="fold")
@@ -60,8 +72,11 @@ def register(app: typer.Typer) -> None:
                     ],
                 )
             )
-            ready = "[green]yes[/]" if r["ready"] else f"[red]no[/] (missing {', '.join(r['missing'])})"
-            table.add_row(r["name"], r["family"], r["metric"], r["prompt"], needs or "-", ready)
+            ready = "[green]yes[/]" if r["ready"] else f"[red]no[/] ({escape('; '.join(r['missing']))})"
+            adapter = r["family"] + (f" (or {', '.join(r['also_runs_with'])})" if r["also_runs_with"] else "")
+            metric = r["metric"] + (" (people rank)" if r["ranking"] == "human" else "")
+            prompt = r["prompt"] if len(r["prompt"] or "") <= 48 else r["prompt"][:47] + "…"
+            table.add_row(r["name"], adapter, metric, escape(prompt or "-"), escape(needs or "-"), ready)
         console.print(table)
         return None
 

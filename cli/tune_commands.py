@@ -91,6 +91,10 @@ def register(app: typer.Typer) -> None:
             Path | None, typer.Option(help="Where rollouts and results go (default: BANK/runs/...).")
         ] = None,
         plot: Annotated[Path | None, typer.Option(help="Also write the iteration figure here (PNG).")] = None,
+        adapter_name: Annotated[
+            str | None,
+            typer.Option("--adapter", help="Run the task with another family in the same env (e.g. steve1)."),
+        ] = None,
         tasks_dir: TasksDirOption = None,
         bank: BankOption = None,
         json_out: JsonOption = False,
@@ -100,12 +104,12 @@ def register(app: typer.Typer) -> None:
         from goalbank.pgt import tune as run_tune
         from goalbank.progress import make_progress
         from goalbank.registry import get_family
-        from goalbank.tasks import load_task
+        from goalbank.tasks import load_task, with_family
         from goalbank.tuner import TuneConfig
 
-        spec = load_task(task, tasks_dir)
+        spec = with_family(load_task(task, tasks_dir), adapter_name)
         family = get_family(spec.family)
-        family.require()
+        family.check_ready(spec)  # a missing simulator fails here, before weights or rollouts
         gb = open_bank(bank)
         options = parse_options(adapter_option)
         adapter = family.load("adapter")(spec, **options)

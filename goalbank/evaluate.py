@@ -91,10 +91,11 @@ def outcome_values(spec: TaskSpec, outcomes: list[Outcome]) -> np.ndarray:
     return np.array([o.ret for o in outcomes])
 
 
-def env_factory(spec: TaskSpec, split: str) -> Any:
+def env_factory(spec: TaskSpec, split: str, adapter: PolicyAdapter | None = None) -> Any:
+    """The split's options over the task's, then what the policy itself needs (its frame size)."""
     from goalbank.registry import get_family
 
-    options = {**spec.env, **spec.split(split).options}
+    options = {**spec.env, **spec.split(split).options, **(adapter.env_options() if adapter else {})}
     return get_family(spec.family).load("env")(spec, options)
 
 
@@ -111,7 +112,7 @@ def evaluate_goal(
     label: str = "",
 ) -> SplitResult:
     seeds = spec.split(split).seeds.seeds(episodes)
-    pool = make_pool(env_factory(spec, split), min(envs, len(seeds)), workers)
+    pool = make_pool(env_factory(spec, split, adapter), min(envs, len(seeds)), workers)
     try:
         with bar(progress, f"eval {label or spec.name} [{split}]", len(seeds)) as advance:
             _, outcomes = collect(
@@ -242,7 +243,7 @@ def _adapter_for(
     key = f"{meta.adapter}:{sorted(merged.items())}"
     if key not in cache:
         family = get_family(meta.adapter)
-        family.require()
+        family.check_ready(spec)  # a missing simulator fails before weights load or rollouts
         cache[key] = family.load("adapter")(spec, **merged)
     return cache[key]
 

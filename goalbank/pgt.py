@@ -181,6 +181,15 @@ def tune(
         raise IncompatibleGoalError(
             f"task {spec.name} is for the {spec.family!r} adapter, not {adapter.name!r}"
         )
+    if spec.ranking == "human":
+        raise NoPreferenceSignalError(
+            f"task {spec.name} is ranked by people, not by a reward",
+            hint="collect rollouts, label pairs in a JSONL file ({\"chosen\": ID, \"rejected\": ID} per line) "
+            "and tune on them with goalbank.tuner.tune_offline + goalbank.pairs.load_labelled_pairs",
+        )
+    from goalbank.registry import get_family
+
+    get_family(spec.family).check_ready(spec)
     if start is not None:
         rec = bank.get(start)
         from goalbank.deploy import check_goal_matches_policy
@@ -272,13 +281,14 @@ def tune(
                 "split": "train",
                 "adapter": adapter.name,
                 "policy_fingerprint": adapter.fingerprint,
+                "adapter_config": adapter.config(),  # e.g. STEVE-1's guidance scale
                 "goal_ref": ref_label,
                 "max_steps": spec.max_steps,
                 "sample_salt": f"train-{cfg.seed}-{it}",
             },
             g_ref,
         )
-        pool = make_pool(env_factory(spec, "train"), min(cfg.envs, len(seeds)), cfg.workers)
+        pool = make_pool(env_factory(spec, "train", adapter), min(cfg.envs, len(seeds)), cfg.workers)
         try:
             with bar(progress, f"iter {it}: rollouts", len(seeds)) as advance:
                 trajs, _ = collect(
@@ -384,6 +394,7 @@ def tune(
                 "tune": cfg.__dict__,
                 "loss": cfg.loss_config().to_dict(),
                 "likelihood": adapter.likelihood,
+                "adapter_config": adapter.config(),
                 "iteration": it,
                 "task_spec": spec.to_dict(),
                 "adapter_options": adapter_options or {},

@@ -198,6 +198,11 @@ class PolicyAdapter(ABC):
     def preprocess(self, obs: Any) -> dict[str, np.ndarray]:
         """One raw env observation -> model inputs (numpy, stored losslessly in records)."""
 
+    def env_options(self) -> dict[str, Any]:
+        """Environment options the policy itself requires (e.g. its frame size), merged over the
+        task's so a task spec never has to know which policy resolution it will be run at."""
+        return {}
+
     @abstractmethod
     def initial_state(self, batch_size: int) -> Any:
         """Recurrent state for `batch_size` fresh episodes (None for a feed-forward policy)."""

@@ -33,6 +33,16 @@ class Family:
     weights: str = "none"  # what weights it needs and where they come from
     validate_env: str | None = None  # "module:callable(options, where) -> list[str]" (problems)
     defaults: dict[str, Any] = field(default_factory=dict)
+    # "module:callable(spec) -> None": raises when the environment cannot run on this machine
+    # (a simulator engine not installed), so tuning fails before loading weights or rolling out
+    preflight: str | None = None
+
+    def check_ready(self, spec: Any) -> None:
+        """Fail at once, with what to install, if this family's environment cannot run here."""
+        self.require()
+        check = self.load("preflight")
+        if check is not None:
+            check(spec)
 
     def missing(self) -> list[str]:
         return [m for m in self.requires if importlib.util.find_spec(m.split(".")[0]) is None]
@@ -49,10 +59,15 @@ class Family:
             )
 
     def load(self, which: str) -> Any:
-        target = {"adapter": self.adapter, "env": self.env, "validate_env": self.validate_env}[which]
+        target = {
+            "adapter": self.adapter,
+            "env": self.env,
+            "validate_env": self.validate_env,
+            "preflight": self.preflight,
+        }[which]
         if target is None:
             return None
-        if which != "validate_env":
+        if which in ("adapter", "env"):
             self.require()
         module, _, attr = target.partition(":")
         return getattr(importlib.import_module(module), attr)
@@ -101,6 +116,71 @@ register_family(
         extra="babyai",
         weights="shipped in the repo (adapters/babyai/weights)",
         validate_env="goalbank.adapters.babyai.env:validate_options",
+    )
+)
+
+
+# Minecraft (issue 6): both policies act in MineStudio's MinecraftSim and share the task specs
+# in adapters/minecraft/tasks; a task names GROOT by default and `--adapter steve1` swaps it.
+register_family(
+    Family(
+        name="groot",
+        description="Minecraft: MineStudio's GROOT (video-conditioned); the goal is its latent z (hiddim, 1024).",
+        adapter="goalbank.adapters.groot.adapter:load_adapter",
+        env="goalbank.adapters.minecraft.env:env_factory",
+        tasks_package="goalbank.adapters.minecraft",
+        requires=("minestudio", "timm", "av"),
+        extra="minecraft",
+        weights="hub id CraftJarvis/MineStudio_GROOT.18w_EMA, or -O checkpoint=LOCAL_DIR",
+        validate_env="goalbank.adapters.minecraft.spec:validate_options",
+        preflight="goalbank.adapters.minecraft.engine:require_simulator",
+    )
+)
+
+register_family(
+    Family(
+        name="steve1",
+        description="Minecraft: MineStudio's STEVE-1 (text/video via MineCLIP); the goal is the 512-d "
+        "MineCLIP-space embedding, with classifier-free guidance.",
+        adapter="goalbank.adapters.steve1.adapter:load_adapter",
+        env="goalbank.adapters.minecraft.env:env_factory",
+        tasks_package="goalbank.adapters.minecraft",
+        requires=("minestudio", "x_transformers", "av"),
+        extra="minecraft",
+        weights="hub id CraftJarvis/MineStudio_STEVE-1.official, or -O checkpoint=LOCAL_DIR",
+        validate_env="goalbank.adapters.minecraft.spec:validate_options",
+        preflight="goalbank.adapters.minecraft.engine:require_simulator",
+    )
+)
+
+# Robotics (issue 7): LeRobot policies with a soft-prompt goal, rolled out through LeRobot's envs.
+register_family(
+    Family(
+        name="smolvla",
+        description="LeRobot SmolVLA (flow matching): the goal is a soft prompt, the instruction's token "
+        "embeddings (L, D); log-probs are the flow-matching surrogate.",
+        adapter="goalbank.adapters.smolvla.adapter:load_adapter",
+        env="goalbank.adapters.lerobot_envs.env:env_factory",
+        tasks_package="goalbank.adapters.lerobot_envs",
+        requires=("lerobot", "transformers"),
+        extra="lerobot",
+        weights="hub id (e.g. lerobot/smolvla_base) or -O checkpoint=LOCAL_DIR",
+        validate_env="goalbank.adapters.lerobot_envs.spec:validate_options",
+    )
+)
+
+register_family(
+    Family(
+        name="openvla",
+        description="OpenVLA-style discrete-action-token VLA: soft prompt over the instruction span; exact "
+        "log-probs at the 7 action-token positions (256 bins).",
+        adapter="goalbank.adapters.openvla.adapter:load_adapter",
+        env="goalbank.adapters.lerobot_envs.env:env_factory",
+        tasks_package="goalbank.adapters.lerobot_envs",
+        requires=("lerobot", "transformers"),
+        extra="lerobot",
+        weights="hub id (e.g. openvla/openvla-7b) or -O checkpoint=LOCAL_DIR",
+        validate_env="goalbank.adapters.lerobot_envs.spec:validate_options",
     )
 )
 

@@ -58,7 +58,9 @@ _TOP_KEYS = {
     "tuning",
     "needs",
     "source",
+    "ranking",
 }
+RANKINGS = ("reward", "human")
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,7 @@ class TaskSpec:
     needs: tuple[str, ...] = ()
     source: str = ""
     path: str = ""
+    ranking: str = "reward"  # "human": people rank the rollouts (e.g. Minecraft explore_climb)
 
     @property
     def validation(self) -> Split:
@@ -147,6 +150,7 @@ class TaskSpec:
             "needs": list(self.needs),
             "source": self.source,
             "path": self.path,
+            "ranking": self.ranking,
         }
 
 
@@ -174,6 +178,7 @@ def spec_from_dict(d: dict[str, Any]) -> TaskSpec:
             needs=tuple(d.get("needs", ())),
             source=d.get("source", ""),
             path=d.get("path", ""),
+            ranking=d.get("ranking", "reward"),
         )
     except (KeyError, TypeError, ValueError) as e:
         raise TaskSpecError(
@@ -260,16 +265,28 @@ def parse_task(text: str, path: Path) -> TaskSpec:
     if max_steps <= 0:
         raise c.fail("max_steps", f"must be positive, got {max_steps}", "e.g. max_steps = 64")
     prompt = c.get(d, "prompt", dict, "", '[prompt] with text = "..." (or video = "path")')
+    # A task may carry both an instruction (STEVE-1, VLAs) and a reference video (GROOT); each
+    # adapter takes the kind it is conditioned on. A bare video file name is resolved by the
+    # adapter (e.g. from a folder of reference videos the user downloaded).
+    if "video" in prompt:
+        video = Path(c.get(prompt, "video", str, "prompt.", "a path to the reference video"))
+        video_path = str(video if video.is_absolute() else path.parent / video)
     if "text" in prompt:
         prompt_rec: dict[str, Any] = {
             "kind": "text",
             "text": c.get(prompt, "text", str, "prompt.", "a string"),
         }
+        if "video" in prompt:
+            prompt_rec["video"] = video_path
     elif "video" in prompt:
-        video = Path(c.get(prompt, "video", str, "prompt.", "a path to the reference video"))
-        prompt_rec = {"kind": "video", "path": str(video if video.is_absolute() else path.parent / video)}
+        prompt_rec = {"kind": "video", "path": video_path, "video": video_path}
     else:
         raise c.fail("prompt", "needs `text` or `video`", 'e.g. text = "collect the blue cube"')
+    unknown_prompt = set(prompt) - {"text", "video", "canonical"}
+    if unknown_prompt:
+        raise c.fail(
+            f"prompt.{sorted(unknown_prompt)[0]}", "is not a known field", "allowed: text, video, canonical"
+        )
     canonical = c.get(
         prompt, "canonical", str, "prompt.", "the training-grammar phrase, if known", default=None
     )
@@ -299,6 +316,9 @@ def parse_task(text: str, path: Path) -> TaskSpec:
             f"allowed: {', '.join(sorted(TuneConfig.field_names()))}",
         )
     needs = tuple(c.get(d, "needs", list, "", "a list of strings", default=[]))
+    ranking = c.get(d, "ranking", str, "", 'ranking = "reward" (default) or "human"', default="reward")
+    if ranking not in RANKINGS:
+        raise c.fail("ranking", f"must be one of {', '.join(RANKINGS)}, got {ranking!r}", 'ranking = "reward"')
     return TaskSpec(
         name=name,
         family=family,
@@ -314,6 +334,7 @@ def parse_task(text: str, path: Path) -> TaskSpec:
         needs=needs,
         source=c.get(d, "source", str, "", "where it came from", default=""),
         path=str(path),
+        ranking=ranking,
     )
 
 
@@ -338,6 +359,24 @@ def _check_with_family(spec: TaskSpec) -> TaskSpec:
                     hint="see the family's task docs for its environment options",
                 )
     return spec
+
+
+def with_family(spec: TaskSpec, family: str | None) -> TaskSpec:
+    """The same task run by another policy family that acts in the same environment (a
+    Minecraft task written for GROOT, tuned for STEVE-1)."""
+    if family is None or family == spec.family:
+        return spec
+    from dataclasses import replace
+
+    from goalbank.registry import get_family
+
+    theirs, ours = get_family(family), get_family(spec.family)
+    if theirs.env != ours.env:
+        raise TaskSpecError(
+            f"task {spec.name} runs in the {spec.family!r} environment; adapter {family!r} acts in another one",
+            hint=f"pick an adapter that shares {ours.env} (see `goalbank adapters`)",
+        )
+    return replace(spec, family=family)
 
 
 def load_task_file(path: str | os.PathLike[str]) -> TaskSpec:

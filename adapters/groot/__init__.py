@@ -1,0 +1,1 @@
+"""MineStudio GROOT behind the goalbank protocol: the goal is the latent z."""

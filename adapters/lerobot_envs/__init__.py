@@ -1,0 +1,1 @@
+"""LeRobot environments (PushT, LIBERO) and task specs shared by the VLA families."""
