@@ -184,7 +184,7 @@ def tune(
     if spec.ranking == "human":
         raise NoPreferenceSignalError(
             f"task {spec.name} is ranked by people, not by a reward",
-            hint="collect rollouts, label pairs in a JSONL file ({\"chosen\": ID, \"rejected\": ID} per line) "
+            hint='collect rollouts, label pairs in a JSONL file ({"chosen": ID, "rejected": ID} per line) '
             "and tune on them with goalbank.tuner.tune_offline + goalbank.pairs.load_labelled_pairs",
         )
     from goalbank.registry import get_family

@@ -318,7 +318,9 @@ def parse_task(text: str, path: Path) -> TaskSpec:
     needs = tuple(c.get(d, "needs", list, "", "a list of strings", default=[]))
     ranking = c.get(d, "ranking", str, "", 'ranking = "reward" (default) or "human"', default="reward")
     if ranking not in RANKINGS:
-        raise c.fail("ranking", f"must be one of {', '.join(RANKINGS)}, got {ranking!r}", 'ranking = "reward"')
+        raise c.fail(
+            "ranking", f"must be one of {', '.join(RANKINGS)}, got {ranking!r}", 'ranking = "reward"'
+        )
     return TaskSpec(
         name=name,
         family=family,

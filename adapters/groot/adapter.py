@@ -27,8 +27,8 @@ from typing import Any, ClassVar
 
 import torch
 from einops import rearrange
-
 from goalbank.adapters.minecraft.policy import MinePolicyAdapter, load_pretrained, offline_backbone
+
 from goalbank.errors import InvalidGoalError, NotFoundError
 from goalbank.protocol import TrajectoryBatch
 
@@ -172,7 +172,10 @@ class GrootAdapter(MinePolicyAdapter):
                 latents, state = self.policy(inp, state)
             else:
                 with self._features_fed():
-                    inp = {"image": rearrange(features.float(), "b t c h w -> b t h w c"), "ref_video_path": self._key}
+                    inp = {
+                        "image": rearrange(features.float(), "b t c h w -> b t h w c"),
+                        "ref_video_path": self._key,
+                    }
                     latents, state = self.policy(inp, state)
         return latents["pi_logits"], state
 

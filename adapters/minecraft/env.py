@@ -17,8 +17,8 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-
 from goalbank.adapters.minecraft.engine import require_simulator
+
 from goalbank.errors import TaskSpecError
 
 NOOP = {"buttons": 0, "camera": 60}  # MinecraftSim.noop_action() in agent format
@@ -128,7 +128,13 @@ class MinecraftTaskEnv:
         self.ret += float(reward)
         truncated = bool(truncated) or self.t >= self.max_steps
         info = {"success": self.ret >= self.success_reward, "return": self.ret}
-        return {"image": np.asarray(obs["image"], dtype=np.uint8)}, float(reward), bool(terminated), truncated, info
+        return (
+            {"image": np.asarray(obs["image"], dtype=np.uint8)},
+            float(reward),
+            bool(terminated),
+            truncated,
+            info,
+        )
 
     def close(self) -> None:
         if self.sim is not None:

@@ -104,14 +104,18 @@ _CHECKS = {
     "init_inventory": _check_inventory,
     "summon_mobs": _check_mobs,
     "biomes": lambda v: [] if _str_list(v) and v else ["biomes must be a non-empty list of biome names"],
-    "random_tp_range": lambda v: [] if _is_int(v) and v >= 0 else ["random_tp_range must be a non-negative integer"],
+    "random_tp_range": lambda v: (
+        [] if _is_int(v) and v >= 0 else ["random_tp_range must be a non-negative integer"]
+    ),
     "fast_reset": lambda v: [] if isinstance(v, bool) else ["fast_reset must be true or false"],
     "masked_actions": _check_masked,
     "success_reward": lambda v: [] if _is_num(v) else ["success_reward must be a number"],
     "rewards": _check_rewards,
-    "obs_size": lambda v: []
-    if isinstance(v, list) and len(v) == 2 and all(_is_int(x) and x > 0 for x in v)
-    else ["obs_size must be [height, width] (normally set by the policy, not the task)"],
+    "obs_size": lambda v: (
+        []
+        if isinstance(v, list) and len(v) == 2 and all(_is_int(x) and x > 0 for x in v)
+        else ["obs_size must be [height, width] (normally set by the policy, not the task)"]
+    ),
     "world_seed": lambda v: [] if _is_int(v) and v >= 0 else ["world_seed must be a non-negative integer"],
 }
 OPTIONS = tuple(_CHECKS)

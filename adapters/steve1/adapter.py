@@ -27,9 +27,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
-
 from goalbank.adapters.groot.adapter import resolve_video
 from goalbank.adapters.minecraft.policy import MinePolicyAdapter, load_pretrained
+
 from goalbank.errors import InvalidGoalError, NotFoundError
 
 HUB_ID = "CraftJarvis/MineStudio_STEVE-1.official"
@@ -147,7 +147,9 @@ class Steve1Adapter(MinePolicyAdapter):
             with torch.no_grad(), self._local_tokenizer(), contextlib.redirect_stdout(io.StringIO()):
                 cond = self.policy.prepare_condition(instruction, deterministic=True)
         except OSError as e:  # the tokenizer could not be fetched
-            raise NotFoundError(f"cannot load MineCLIP's tokenizer ({e.__class__.__name__})", hint=TOKENIZER_HINT) from e
+            raise NotFoundError(
+                f"cannot load MineCLIP's tokenizer ({e.__class__.__name__})", hint=TOKENIZER_HINT
+            ) from e
         return cond["mineclip_embeds"].reshape(512).float().clone()
 
     # --- the goal route -------------------------------------------------------------------

@@ -1,0 +1,88 @@
+"""The shipped Minecraft task specs: all 18 load, validate and are discoverable."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from goalbank.cli.app import app
+from typer.testing import CliRunner
+
+from goalbank.errors import TaskSpecError
+from goalbank.tasks import load_task, load_task_file, with_family
+
+pytestmark = pytest.mark.minecraft
+
+PAPER_TASKS = {  # the paper's 17 evaluated tasks (SkillForge + obsidian) and the people-ranked one
+    "obsidian",
+    "wood",
+    "dirt",
+    "seagrass",
+    "wool",
+    "stonecutter",
+    "enchant",
+    "ladder",
+    "crafting_table",
+    "explore_mine",
+    "explore_chest",
+    "hunt",
+    "combat",
+    "plant",
+    "pumpkin",
+    "bow",
+    "flint",
+    "explore_climb",
+}
+TASKS_DIR = Path(__file__).resolve().parents[1] / "adapters" / "minecraft" / "tasks"
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_TASKS))
+def test_every_shipped_task_loads_and_validates(name: str) -> None:
+    spec = load_task(name)
+    assert spec.family == "groot" and spec.name == name and spec.max_steps > 0
+    assert spec.prompt.get("text"), "STEVE-1 needs an instruction"
+    assert {"id", "ood"} <= set(spec.eval) and spec.source
+    if spec.ranking == "reward":
+        assert spec.env["rewards"], "a reward-ranked task needs a reward definition"
+    assert spec.split("ood").options != spec.split("id").options or name == "explore_climb"
+
+
+def test_task_set_matches_the_paper() -> None:
+    shipped = {p.stem for p in TASKS_DIR.glob("*.toml")}
+    assert shipped == PAPER_TASKS
+    assert load_task("explore_climb").ranking == "human"
+    obsidian = load_task("obsidian")
+    assert Path(obsidian.prompt["video"]).name == "collect_obsidian.mp4"
+
+
+def test_a_task_can_be_run_by_steve1_but_not_by_another_environments_policy() -> None:
+    spec = load_task("obsidian")
+    assert with_family(spec, "steve1").family == "steve1"
+    with pytest.raises(TaskSpecError, match="acts in another one"):
+        with_family(spec, "babyai")
+
+
+def test_bad_minecraft_options_name_file_and_field(tmp_path: Path) -> None:
+    text = (TASKS_DIR / "wood.toml").read_text().replace('event = "mine_block"', 'event = "chop_tree"', 1)
+    bad = tmp_path / "wood.toml"
+    bad.write_text(text)
+    with pytest.raises(TaskSpecError, match=r"wood\.toml: field `env`: rewards\[0\]\.event 'chop_tree'"):
+        load_task_file(bad)
+    bad.write_text(
+        (TASKS_DIR / "wood.toml").read_text()
+        + '\n[eval.hard]\nseeds = { start = 5000000, count = 10 }\noptions = { biomes = "forest" }\n'
+    )
+    with pytest.raises(TaskSpecError, match="biomes must be a non-empty list"):
+        load_task_file(bad)
+
+
+def test_goalbank_tasks_lists_minecraft_tasks_and_what_they_need() -> None:
+    result = CliRunner().invoke(app, ["tasks", "--json"])
+    assert result.exit_code == 0, result.output
+    rows = {r["name"]: r for r in json.loads(result.output)}
+    assert set(rows) >= PAPER_TASKS
+    ob = rows["obsidian"]
+    assert ob["family"] == "groot" and ob["also_runs_with"] == ["steve1"] and ob["extra"] == "minecraft"
+    assert "MineStudio_GROOT" in ob["weights"]
+    assert not ob["ready"] and any("engine" in m for m in ob["missing"])  # no engine on this machine
