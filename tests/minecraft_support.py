@@ -176,7 +176,20 @@ def word_tokenizer(folder: Path) -> Path:
     from tokenizers import Tokenizer, models, pre_tokenizers
     from transformers import PreTrainedTokenizerFast
 
-    words = ["<pad>", "<|startoftext|>", "<|endoftext|>", "<unk>", "mine", "obsidian", "chop", "a", "tree", "collect", "wood", "dirt"]
+    words = [
+        "<pad>",
+        "<|startoftext|>",
+        "<|endoftext|>",
+        "<unk>",
+        "mine",
+        "obsidian",
+        "chop",
+        "a",
+        "tree",
+        "collect",
+        "wood",
+        "dirt",
+    ]
     tok = Tokenizer(models.WordLevel({w: i for i, w in enumerate(words)}, unk_token="<unk>"))
     tok.pre_tokenizer = pre_tokenizers.Whitespace()
     fast = PreTrainedTokenizerFast(
@@ -194,15 +207,19 @@ class FakeEngineEnvFactory:
     """A picklable env factory for worker processes: each worker installs the FAKE engine in
     its own MineStudio module (monkeypatching does not cross process boundaries)."""
 
-    def __init__(self, options: dict[str, Any], max_steps: int, obs_size: tuple[int, int]) -> None:
+    def __init__(
+        self, options: dict[str, Any], max_steps: int, obs_size: tuple[int, int], install: bool = True
+    ) -> None:
         self.options, self.max_steps, self.obs_size = options, max_steps, obs_size
+        self.install = install  # False in the test process itself (it uses `fake_engine`)
 
     def __call__(self) -> Any:
         from goalbank.adapters.minecraft import engine
         from goalbank.adapters.minecraft.env import MinecraftTaskEnv
         from minestudio.simulator import entry
 
-        entry.HumanSurvival = FakeMinecraftEngine
-        entry.check_engine = lambda *a, **k: None
-        engine.simulator_problems = lambda: []
+        if self.install:
+            entry.HumanSurvival = FakeMinecraftEngine
+            entry.check_engine = lambda *a, **k: None
+            engine.simulator_problems = lambda: []
         return MinecraftTaskEnv(self.options, self.max_steps, self.obs_size)

@@ -157,7 +157,7 @@ def test_one_full_pgt_iteration_on_minecraft_rollouts_stores_a_goal(tmp_path: Pa
     assert tuple(bank.get(f"obsidian:v{versions[-1]}").goal.shape) == (64,)
 
 
-def test_worker_processes_collect_the_same_episodes_as_in_process() -> None:
+def test_worker_processes_collect_the_same_episodes_as_in_process(monkeypatch) -> None:
     import torch
     from goalbank.adapters.groot.adapter import GrootAdapter
 
@@ -168,7 +168,9 @@ def test_worker_processes_collect_the_same_episodes_as_in_process() -> None:
     factory = FakeEngineEnvFactory(OPTIONS, max_steps=6, obs_size=(32, 32))
     goal = torch.randn(64)
     kw = {"max_steps": 6, "scenario": "train", "goal_ref": "test", "salt": "w"}
-    serial = collect(adapter, SerialEnvPool(factory, 2), goal, [1, 2, 3], **kw)[0]
+    with fake_engine(monkeypatch):
+        local = FakeEngineEnvFactory(OPTIONS, max_steps=6, obs_size=(32, 32), install=False)
+        serial = collect(adapter, SerialEnvPool(local, 2), goal, [1, 2, 3], **kw)[0]
     pool = ProcessEnvPool(factory, 3, 2)
     try:
         parallel = collect(adapter, pool, goal, [1, 2, 3], **kw)[0]
