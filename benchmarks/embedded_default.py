@@ -242,7 +242,9 @@ def main() -> None:
     robustness = (
         []
         if args.no_robustness
-        else run_robustness(args.robustness_task, ROBUSTNESS_PROMPTS, args.robustness_episodes, overrides, console)
+        else run_robustness(
+            args.robustness_task, ROBUSTNESS_PROMPTS, args.robustness_episodes, overrides, console
+        )
     )
     targets = check_targets(results)
     out = {

@@ -82,11 +82,18 @@ def register(app: typer.Typer) -> None:
         ] = None,
         envs: Annotated[int, typer.Option(help="Parallel environments.")] = 64,
         workers: Annotated[int, typer.Option(help="Environment worker processes (0: in-process).")] = 0,
+        pool: Annotated[
+            str | None, typer.Option(help="Worker kind with --workers: process (default) or ray.")
+        ] = None,
         plot: Annotated[Path | None, typer.Option(help="Write a PNG of scores and CIs.")] = None,
         bank: BankOption = None,
         json_out: JsonOption = False,
     ) -> None:
         """Evaluate deployed goals on their recorded scenario sets; exit 1 if any regressed or failed a check."""
+        if pool is not None:  # read by goalbank.rollout.make_pool for every pool this run builds
+            import os
+
+            os.environ["GOALBANK_POOL"] = pool
         from goalbank.cli.tune_commands import parse_options
 
         from goalbank.errors import GoalbankError

@@ -76,6 +76,9 @@ def register(app: typer.Typer) -> None:
         workers: Annotated[
             int | None, typer.Option(help="Environment worker processes (0: in-process).")
         ] = None,
+        pool: Annotated[
+            str | None, typer.Option(help="Worker kind with --workers: process (default) or ray.")
+        ] = None,
         seed: Annotated[int, typer.Option(help="Tuning seed (rollout sampling, pairing).")] = 0,
         tag: Annotated[
             str | None, typer.Option(help="Alias to point at the best goal if it beats the prompt.")
@@ -100,6 +103,10 @@ def register(app: typer.Typer) -> None:
         json_out: JsonOption = False,
     ) -> None:
         """Tune TASK's goal with PGT and store every iteration in the bank."""
+        if pool is not None:  # read by goalbank.rollout.make_pool for every pool this run builds
+            import os
+
+            os.environ["GOALBANK_POOL"] = pool
         from goalbank.pgt import plot_iterations
         from goalbank.pgt import tune as run_tune
         from goalbank.progress import make_progress

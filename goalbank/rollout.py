@@ -142,9 +142,24 @@ class ProcessEnvPool:
                 p.kill()
 
 
-def make_pool(make_env: EnvFactory, num_envs: int, workers: int = 0) -> SerialEnvPool | ProcessEnvPool:
-    """workers=0: in-process; otherwise that many worker processes."""
-    return SerialEnvPool(make_env, num_envs) if workers <= 0 else ProcessEnvPool(make_env, num_envs, workers)
+POOLS = ("process", "ray")
+
+
+def make_pool(make_env: EnvFactory, num_envs: int, workers: int = 0, backend: str | None = None) -> Any:
+    """workers=0: in-process; otherwise that many workers: processes, or Ray actors with
+    backend "ray" (default: $GOALBANK_POOL, else "process"; `--pool` on the CLI)."""
+    import os
+
+    backend = backend or os.environ.get("GOALBANK_POOL") or "process"
+    if backend not in POOLS:
+        raise GoalbankError(f"unknown worker pool {backend!r}", hint=f"use one of {', '.join(POOLS)}")
+    if workers <= 0:
+        return SerialEnvPool(make_env, num_envs)
+    if backend == "ray":
+        from goalbank.rollout_ray import RayEnvPool
+
+        return RayEnvPool(make_env, num_envs, workers)
+    return ProcessEnvPool(make_env, num_envs, workers)
 
 
 # ----------------------------------------------------------------------------- collection

@@ -115,16 +115,22 @@ def test_missing_engine_is_reported_before_minecraftsim_can_prompt(tmp_path: Pat
 
 
 def test_one_full_pgt_iteration_on_minecraft_rollouts_stores_a_goal(tmp_path: Path, monkeypatch) -> None:
-    from goalbank.adapters.groot.adapter import GrootAdapter
+    """`tune` into a bank, then `eval --all` re-runs the stored goals on the same seeds, and
+    `goalbank.load` hands the goal to deployment."""
+    from goalbank.adapters.groot.adapter import load_adapter
 
+    import goalbank
     from goalbank.bank.store import GoalBank
+    from goalbank.evaluate import evaluate_bank
     from goalbank.pgt import tune
     from goalbank.records import RolloutSet
     from goalbank.tuner import TuneConfig
 
     video = write_video(tmp_path / "collect_obsidian.mp4")
     spec = dataclasses.replace(load_task("obsidian"), max_steps=12)
-    adapter = GrootAdapter(tiny_groot(), source="test", frame_size=32, chunk=4, videos=str(tmp_path))
+    tiny_groot().save_pretrained(tmp_path / "ckpt")
+    options = {"checkpoint": str(tmp_path / "ckpt"), "frame_size": 32, "chunk": 4, "videos": str(tmp_path)}
+    adapter = load_adapter(None, **options)
     assert Path(spec.prompt["video"]).name == video.name
     cfg = TuneConfig(
         iterations=1,
@@ -142,7 +148,10 @@ def test_one_full_pgt_iteration_on_minecraft_rollouts_stores_a_goal(tmp_path: Pa
     )
     bank = GoalBank(tmp_path / "bank")
     with fake_engine(monkeypatch):
-        report = tune(spec, adapter, bank, cfg, run_dir=tmp_path / "run", log=lambda *a: None)
+        report = tune(
+            spec, adapter, bank, cfg, run_dir=tmp_path / "run", adapter_options=options, log=lambda *a: None
+        )
+        results = evaluate_bank(bank, envs=4)  # what `goalbank eval --all` runs
     rollouts = RolloutSet(next((tmp_path / "run").glob("iter-1/rollouts*")))
     trajs = rollouts.load()
     assert len(trajs) == 12 and trajs[0].obs["image"].shape[1:] == (32, 32, 3)
@@ -155,6 +164,11 @@ def test_one_full_pgt_iteration_on_minecraft_rollouts_stores_a_goal(tmp_path: Pa
     assert meta.adapter == "groot" and meta.policy_fingerprint == adapter.fingerprint
     assert meta.config["adapter_config"]["frame_size"] == 32 and meta.method == "pgt-dpo"
     assert tuple(bank.get(f"obsidian:v{versions[-1]}").goal.shape) == (64,)
+    (result,) = results
+    assert result.error is None and result.splits and all(sp.verdict == "ok" for sp in result.splits)
+    assert all(sp.changed_episodes == 0 for sp in result.splits)  # the same episodes, replayed exactly
+    goal, info = goalbank.load("obsidian", bank, policy=adapter)
+    assert goal.shape == (64,) and info["adapter"] == "groot"
 
 
 def test_worker_processes_collect_the_same_episodes_as_in_process(monkeypatch) -> None:
@@ -181,3 +195,32 @@ def test_worker_processes_collect_the_same_episodes_as_in_process(monkeypatch) -
             a.actions["buttons"], b.actions["buttons"]
         )
         assert a.ret == b.ret
+
+
+def test_ray_actors_collect_the_same_episodes(monkeypatch) -> None:
+    """MineStudio runs its simulators in Ray actors; so can goalbank (`--pool ray`)."""
+    pytest.importorskip("ray")
+    import torch
+    from goalbank.adapters.groot.adapter import GrootAdapter
+
+    from goalbank.rollout import SerialEnvPool, collect, make_pool
+    from tests.minecraft_support import FakeEngineEnvFactory
+
+    adapter = GrootAdapter(tiny_groot(), source="test", frame_size=32, chunk=4)
+    goal = torch.randn(64)
+    kw = {"max_steps": 5, "scenario": "train", "goal_ref": "test", "salt": "r"}
+    with fake_engine(monkeypatch):
+        local = FakeEngineEnvFactory(OPTIONS, max_steps=5, obs_size=(32, 32), install=False)
+        serial = collect(adapter, SerialEnvPool(local, 2), goal, [4, 5], **kw)[0]
+    monkeypatch.setenv("GOALBANK_POOL", "ray")
+    pool = make_pool(FakeEngineEnvFactory(OPTIONS, max_steps=5, obs_size=(32, 32)), 2, workers=2)
+    try:
+        assert type(pool).__name__ == "RayEnvPool"
+        remote = collect(adapter, pool, goal, [4, 5], **kw)[0]
+    finally:
+        pool.close()
+        import ray
+
+        ray.shutdown()
+    for a, b in zip(serial, remote, strict=True):
+        assert np.array_equal(a.obs["image"], b.obs["image"]) and a.ret == b.ret

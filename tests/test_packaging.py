@@ -33,7 +33,13 @@ def test_wheel_contains_namespaced_packages(tmp_path: Path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     assert "goalbank/adapters/__init__.py" in names and "goalbank/cli/app.py" in names
     assert "goalbank/adapters/babyai/weights/babyai_policy.safetensors" in names  # the embedded default ships
-    assert "goalbank/adapters/babyai/tasks/pickup_blue_box.toml" in names and "goalbank/adapters/toy/tasks/toy_right.toml" in names
+    assert (
+        "goalbank/adapters/babyai/tasks/pickup_blue_box.toml" in names
+        and "goalbank/adapters/toy/tasks/toy_right.toml" in names
+    )
+    assert "goalbank/adapters/minecraft/tasks/obsidian.toml" in names
+    assert "goalbank/adapters/lerobot_envs/tasks/pusht.toml" in names
+    assert "goalbank/baselines/full_finetune.py" in names and "goalbank/adapters/groot/adapter.py" in names
     assert not [n for n in names if n.startswith(("adapters/", "cli/", "tests/"))]
     top = {n.split("/")[0] for n in names if not n.startswith("goalbank-")}
     assert top == {"goalbank"}

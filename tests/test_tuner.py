@@ -182,7 +182,9 @@ def test_iterations_store_lineage_metrics_and_provenance(tmp_path: Path) -> None
     accepted = [it for it in report.iterations if it["version"] is not None]
     assert accepted and len(metas) == 1 + len(accepted)  # unchanged or rejected iterations store nothing
     assert [(m.version, m.parent, m.method) for m in metas] == [
-        (1, None, "prompt"), *((v, v - 1, "pgt-dpo") for v in range(2, len(metas) + 1))]
+        (1, None, "prompt"),
+        *((v, v - 1, "pgt-dpo") for v in range(2, len(metas) + 1)),
+    ]
     m = metas[-1]
     assert m.provenance["validation"]["episodes"] == 200 and not m.provenance["validation"]["rejected"]
     assert set(m.metrics) == {"id", "ood"} and m.metrics["id"]["n"] == 100 and m.metrics["id"]["seed_set"]
@@ -230,7 +232,9 @@ def test_resume_does_not_redo_finished_iterations(tmp_path: Path) -> None:
         assert r2.iterations[1]["version"] is None and len(before) == 2  # the prompt and iteration 1
     else:  # re-running iteration 2 stores its (identical) goal again, after iteration 1's version
         new = r2.iterations[1]["version"]
-        assert new == max(before) and bank.info(f"toy_right:v{new}").meta.parent == r1.iterations[0]["version"]
+        assert (
+            new == max(before) and bank.info(f"toy_right:v{new}").meta.parent == r1.iterations[0]["version"]
+        )
         assert torch.equal(bank.get(f"toy_right:v{new}").goal, bank.get(f"toy_right:v{again}").goal)
 
 

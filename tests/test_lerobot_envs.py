@@ -1,0 +1,134 @@
+"""LeRobot envs (PushT through lerobot.envs) and the LIBERO-goal task specs and pre-checks."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from goalbank.adapters.lerobot_envs.spec import validate_options
+
+from goalbank.errors import MissingDependencyError, TaskSpecError
+from goalbank.tasks import available_tasks, load_task
+
+pytestmark = pytest.mark.lerobot
+LIBERO_GOAL = {  # LIBERO's libero_goal suite, in task_id order
+    0: "open the middle drawer of the cabinet",
+    1: "put the bowl on the stove",
+    2: "put the wine bottle on top of the cabinet",
+    3: "open the top drawer and put the bowl inside",
+    4: "put the bowl on top of the cabinet",
+    5: "push the plate to the front of the stove",
+    6: "put the cream cheese in the bowl",
+    7: "turn on the stove",
+    8: "put the bowl on the plate",
+    9: "put the wine bottle on the rack",
+}
+
+
+def test_spec_module_imports_without_lerobot_or_torch() -> None:
+    code = (
+        "import sys, goalbank.adapters.lerobot_envs.spec as s; "
+        "assert not {'torch', 'lerobot'} & set(sys.modules), sorted(sys.modules); print('ok')"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr
+
+
+def test_shipped_specs_pusht_and_the_ten_libero_goal_tasks() -> None:
+    names = [n for n in available_tasks() if n.startswith("libero_goal_")]
+    assert len(names) == 10
+    texts = {}
+    for n in names:
+        s = load_task(n)  # validates seeds (disjoint splits) and env options
+        assert s.family == "smolvla" and s.metric == "success" and s.env["suite"] == "libero_goal"
+        texts[s.env["task_id"]] = s.prompt["text"]
+        assert n == "libero_goal_" + s.prompt["text"].replace(" ", "_")
+    assert texts == LIBERO_GOAL
+    pusht = load_task("pusht")
+    assert pusht.family == "smolvla" and pusht.env["suite"] == "pusht" and "T-shaped" in pusht.prompt["text"]
+
+
+def test_validate_options() -> None:
+    assert validate_options({"suite": "pusht", "episode_length": 50}) == []
+    assert validate_options({"suite": "libero_goal", "task_id": 3}) == []
+    assert "needs option 'task_id'" in validate_options({"suite": "libero_goal"})[0]
+    assert "unknown suite" in validate_options({"suite": "aloha"})[0]
+    assert "does not apply" in validate_options({"suite": "pusht", "task_id": 1})[0]
+    assert "out of range" in validate_options({"suite": "libero_goal", "task_id": 10})[0]
+    assert "must be int" in validate_options({"suite": "pusht", "episode_length": "5"})[0]
+
+
+def test_pusht_through_lerobots_env_path() -> None:
+    pytest.importorskip("lerobot")
+    pytest.importorskip("gym_pusht")
+    from goalbank.adapters.lerobot_envs.env import PUSHT_TASK, env_factory
+
+    spec = load_task("pusht")
+    make = env_factory(spec, {**spec.env, "episode_length": 5})
+    make = pickle.loads(pickle.dumps(make))  # process pools need this
+    env = make()
+    try:
+        obs, _ = env.reset(seed=3)
+        again, _ = env.reset(seed=3)
+        other, _ = env.reset(seed=4)
+        assert obs["task"] == PUSHT_TASK
+        img = obs["observation.image"]
+        assert img.shape == (3, 96, 96) and img.dtype == np.float32 and img.min() >= 0 and img.max() <= 1
+        assert obs["observation.state"].shape == (2,)
+        np.testing.assert_array_equal(obs["observation.image"], again["observation.image"])
+        assert not np.array_equal(obs["observation.state"], other["observation.state"])
+        env.reset(seed=3)
+        steps = 0
+        for _ in range(5):
+            _, r, term, trunc, info = env.step(np.array([256.0, 256.0], dtype=np.float32))
+            steps += 1
+            assert isinstance(info["success"], bool) and 0.0 <= r <= 1.0
+            if term or trunc:
+                break
+        assert trunc and steps == 5  # gym's TimeLimit from `episode_length`
+    finally:
+        env.close()
+
+
+def test_success_comes_from_final_info_after_an_auto_reset() -> None:
+    from goalbank.adapters.lerobot_envs.env import _success
+
+    assert _success({"is_success": np.array([False]), "final_info": {"is_success": np.array([True])}})
+    assert _success({"is_success": np.array([True])})
+    assert not _success({})
+
+
+def test_libero_missing_is_reported_up_front(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from goalbank.adapters.lerobot_envs import env as envmod
+
+    spec = load_task("libero_goal_turn_on_the_stove")
+    real = envmod.installed
+    monkeypatch.setattr(envmod, "installed", lambda m: False if m == "libero" else real(m))
+    with pytest.raises(MissingDependencyError, match="hf-libero") as e:
+        envmod.env_factory(spec, spec.env)
+    assert "lerobot[libero]" in (e.value.hint or "")
+    # installed but never configured: LIBERO would block on input() at import
+    monkeypatch.setattr(envmod, "installed", lambda m: True)
+    monkeypatch.setenv("LIBERO_CONFIG_PATH", str(tmp_path / "cfg"))
+    with pytest.raises(MissingDependencyError, match="not configured") as e:
+        envmod.env_factory(spec, spec.env)
+    assert "config.yaml" in str(e.value)
+    # configured, assets never downloaded
+    (tmp_path / "cfg").mkdir()
+    for d in ("bddl", "init"):
+        (tmp_path / d).mkdir()
+    (tmp_path / "cfg" / "config.yaml").write_text(
+        f"benchmark_root: {tmp_path}\nbddl_files: {tmp_path / 'bddl'}\ninit_states: {tmp_path / 'init'}\n"
+        f"datasets: {tmp_path / 'data'}\nassets: {tmp_path / 'assets'}\n"
+    )
+    with pytest.raises(MissingDependencyError, match="assets") as e:
+        envmod.env_factory(spec, spec.env)
+    assert "hub" in (e.value.hint or "")
+    with pytest.raises(TaskSpecError, match="task_id"):
+        envmod.env_factory(spec, {"suite": "libero_goal"})
+    assert os.environ["LIBERO_CONFIG_PATH"].endswith("cfg")
