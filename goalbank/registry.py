@@ -166,6 +166,7 @@ register_family(
         extra="lerobot",
         weights="hub id (e.g. lerobot/smolvla_base) or -O checkpoint=LOCAL_DIR",
         validate_env="goalbank.adapters.lerobot_envs.spec:validate_options",
+        preflight="goalbank.adapters.lerobot_envs.env:preflight",
     )
 )
 
@@ -181,6 +182,7 @@ register_family(
         extra="lerobot",
         weights="hub id (e.g. openvla/openvla-7b) or -O checkpoint=LOCAL_DIR",
         validate_env="goalbank.adapters.lerobot_envs.spec:validate_options",
+        preflight="goalbank.adapters.lerobot_envs.env:preflight",
     )
 )
 

@@ -132,3 +132,19 @@ def test_libero_missing_is_reported_up_front(monkeypatch: pytest.MonkeyPatch, tm
     with pytest.raises(TaskSpecError, match="task_id"):
         envmod.env_factory(spec, {"suite": "libero_goal"})
     assert os.environ["LIBERO_CONFIG_PATH"].endswith("cfg")
+
+
+def test_tune_a_libero_task_fails_before_loading_weights(tmp_path: Path) -> None:
+    """Without hf-libero, `goalbank tune` names LIBERO (not the unreachable weights) and stores nothing."""
+
+    env = {**os.environ, "GOALBANK_HOME": str(tmp_path / "bank"), "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "goalbank.cli.app", "tune", "libero_goal_turn_on_the_stove"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "hf-libero" in proc.stderr and "checkpoint" not in proc.stderr
+    assert not (tmp_path / "bank" / "goals").exists() or not any((tmp_path / "bank" / "goals").iterdir())

@@ -190,3 +190,11 @@ def env_factory(spec: Any, options: dict[str, Any]) -> partial[LeRobotEnv]:
     if opts["suite"] == "pusht":
         opts.setdefault("task_text", PUSHT_TASK)
     return partial(LeRobotEnv, opts)
+
+
+def preflight(spec: Any) -> None:
+    """The family's up-front check (goalbank.registry.Family.preflight): a LIBERO task fails here,
+    before the policy's weights are loaded, when hf-libero or its assets are missing."""
+    suite = str({**getattr(spec, "env", {})}.get("suite", "pusht"))
+    if suite.startswith("libero"):
+        check_libero()
