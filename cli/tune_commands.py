@@ -94,6 +94,10 @@ def register(app: typer.Typer) -> None:
             Path | None, typer.Option(help="Where rollouts and results go (default: BANK/runs/...).")
         ] = None,
         plot: Annotated[Path | None, typer.Option(help="Also write the iteration figure here (PNG).")] = None,
+        labels: Annotated[
+            Path | None,
+            typer.Option(help="Human preference labels (JSONL chosen/rejected) for a people-ranked task."),
+        ] = None,
         adapter_name: Annotated[
             str | None,
             typer.Option("--adapter", help="Run the task with another family in the same env (e.g. steve1)."),
@@ -135,6 +139,20 @@ def register(app: typer.Typer) -> None:
             "seed": seed,
         }
         cfg = TuneConfig.resolve(adapter, spec.tuning, overrides)
+        if spec.ranking == "human":  # people rank the rollouts: goalbank.labelled
+            from goalbank.labelled import tune_from_labels
+            from goalbank.progress import make_progress
+
+            with make_progress(err_console) as progress:
+                result = tune_from_labels(
+                    spec, adapter, gb, cfg, labels=labels, start=start, adapter_options=options,
+                    run_dir=run_dir, progress=progress, log=err_console.print,
+                )  # fmt: skip
+            if json_out:
+                return print_json(result)
+            v = result["version"]
+            console.print(f"stored {spec.name}:v{v}" if v else "nothing stored (goal unchanged)")
+            return None
         err_console.print(
             f"tuning [bold]{spec.name}[/] with {adapter.name} ({adapter.fingerprint[:19]}…), "
             f"prompt {spec.prompt.get('text', spec.prompt.get('path'))!r}, bank {gb.root}"

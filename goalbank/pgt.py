@@ -123,7 +123,12 @@ def _prompt_version(
         policy_fingerprint=adapter.fingerprint,
         metrics=metrics,
         method="prompt",
-        config={"task_spec": spec.to_dict(), "adapter_options": adapter_options or {}},
+        config={
+            "task_spec": spec.to_dict(),
+            "adapter_options": adapter_options or {},
+            "adapter_config": adapter.config(),
+            "likelihood": adapter.likelihood,
+        },
         provenance={"canonical_prompt": spec.canonical_prompt},
     )
     return rec.version
@@ -184,8 +189,8 @@ def tune(
     if spec.ranking == "human":
         raise NoPreferenceSignalError(
             f"task {spec.name} is ranked by people, not by a reward",
-            hint='collect rollouts, label pairs in a JSONL file ({"chosen": ID, "rejected": ID} per line) '
-            "and tune on them with goalbank.tuner.tune_offline + goalbank.pairs.load_labelled_pairs",
+            hint="use goalbank.labelled.tune_from_labels (what `goalbank tune TASK` runs for such tasks): "
+            "it collects rollouts to label, then tunes on the labels given with --labels",
         )
     from goalbank.registry import get_family
 

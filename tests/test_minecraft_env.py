@@ -224,3 +224,42 @@ def test_ray_actors_collect_the_same_episodes(monkeypatch) -> None:
         ray.shutdown()
     for a, b in zip(serial, remote, strict=True):
         assert np.array_equal(a.obs["image"], b.obs["image"]) and a.ret == b.ret
+
+
+def test_people_ranked_task_collects_for_labelling_then_tunes_on_labels(tmp_path: Path, monkeypatch) -> None:
+    """explore_climb: the first `tune` writes rollouts and videos to label and stops; the second
+    tunes on the labels, reusing the very same rollouts."""
+    import json
+
+    from goalbank.adapters.groot.adapter import GrootAdapter
+
+    from goalbank.bank.store import GoalBank
+    from goalbank.errors import NoPreferenceSignalError
+    from goalbank.labelled import tune_from_labels
+    from goalbank.tuner import TuneConfig
+
+    spec = dataclasses.replace(load_task("explore_climb"), max_steps=6)
+    assert spec.ranking == "human"
+    write_video(tmp_path / Path(spec.prompt["video"]).name)
+    adapter = GrootAdapter(tiny_groot(), source="test", frame_size=32, chunk=4, videos=str(tmp_path))
+    cfg = TuneConfig(rollouts=6, epochs=5, envs=3, holdout=0.0, lr=0.1, pairs=3)
+    bank = GoalBank(tmp_path / "bank")
+    with fake_engine(monkeypatch) as engine:
+        with pytest.raises(NoPreferenceSignalError, match="6 rollouts are ready to label") as e:
+            tune_from_labels(spec, adapter, bank, cfg, labels=None, log=lambda *a: None)
+        assert "--labels" in e.value.hint
+        assert bank.tasks() == []  # nothing stored before labels exist
+        (run_dir,) = (tmp_path / "bank" / "runs" / "explore_climb").iterdir()
+        sheet = [json.loads(line) for line in (run_dir / "to_label.jsonl").read_text().splitlines()]
+        assert len(sheet) == 6 and all(Path(r["video"]).stat().st_size > 0 for r in sheet)
+        labels = tmp_path / "labels.jsonl"
+        ids = [r["id"] for r in sheet]
+        labels.write_text(
+            "".join(json.dumps({"chosen": ids[i], "rejected": ids[i + 3]}) + "\n" for i in range(3))
+        )
+        engines_before = len(engine.instances)
+        out = tune_from_labels(spec, adapter, bank, cfg, labels=labels, log=lambda *a: None)
+        assert len(engine.instances) == engines_before  # nothing re-collected
+    assert out["version"] is not None and out["pairs"] == 3
+    meta = bank.info(f"explore_climb:v{out['version']}").meta
+    assert meta.method == "pgt-dpo-labelled" and meta.provenance["pair_mode"] == "labelled"

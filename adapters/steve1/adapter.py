@@ -63,15 +63,21 @@ def read_video(path: str, frames: int = VIDEO_FRAMES) -> np.ndarray:
 
 class Steve1Adapter(MinePolicyAdapter):
     name = "steve1"
+    # the paper's Minecraft recipe (Table hp_minecraft): Adam lr 1e-2 full-batch, beta 0.6,
+    # 180 positive and 180 negative samples, 1,000 evaluation episodes; goals kept by held-out
+    # pair loss as in the official code, and iterations gated on validation seeds
     tuning_defaults: ClassVar[dict[str, Any]] = {
         "lr": 1e-2,
         "beta": 0.6,
-        "rollouts": 300,
-        "pairs": 50,
+        "rollouts": 400,
+        "pairs": 180,
         "selection": "top_bottom",
-        "eval_episodes": 100,
-        "val_episodes": 50,
-        "envs": 4,
+        "select": "heldout_loss",
+        "eval_episodes": 1000,
+        "val_episodes": 100,
+        "preflight_episodes": 100,
+        "envs": 8,
+        "logp_batch": 16,
     }
 
     def __init__(
