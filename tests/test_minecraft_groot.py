@@ -164,3 +164,17 @@ def test_act_samples_per_slot_and_resets_one_slot(adapter: GrootAdapter) -> None
     assert any(not torch.equal(r[0], f[0]) for r, f in zip(reset, fresh, strict=True))
     env_action = adapter.env_action(out.actions, 0)
     assert set(env_action) == {"buttons", "camera"} and env_action["camera"].shape == (1,)
+
+
+def test_half_precision_cache_is_smaller_and_close(checkpoint: Path) -> None:
+    exact = load_adapter(None, checkpoint=str(checkpoint), frame_size=FRAME, chunk=4)
+    half = load_adapter(None, checkpoint=str(checkpoint), frame_size=FRAME, chunk=4, feature_dtype="bfloat16")
+    b, goal = batch(), torch.randn(64)
+    f32, f16 = exact.goal_independent_features(b), half.goal_independent_features(b)
+    assert f16.dtype == torch.bfloat16 and f16.element_size() * 2 == f32.element_size()
+    ref = exact.log_probs(b, goal, f32)
+    approx = half.log_probs(b, goal, f16)
+    assert not torch.equal(ref, approx)
+    torch.testing.assert_close(approx, ref, atol=0.1, rtol=0.01)
+    with pytest.raises(InvalidGoalError, match="feature_dtype"):
+        load_adapter(None, checkpoint=str(checkpoint), feature_dtype="int8")

@@ -97,7 +97,15 @@ class GrootAdapter(MinePolicyAdapter):
         frame_size: int | None = None,
         chunk: int | None = None,
         videos: str | None = None,
+        feature_dtype: str = "float32",
     ) -> None:
+        if feature_dtype not in ("float32", "bfloat16", "float16"):
+            raise InvalidGoalError(
+                f"feature_dtype must be float32, bfloat16 or float16, not {feature_dtype!r}"
+            )
+        # the cache holds hiddim x 7 x 7 floats per frame (196 KiB in float32 for the released
+        # GROOT): 16-bit storage halves it, at the price of log-probs that are no longer exact
+        self.feature_dtype = getattr(torch, feature_dtype)
         self.policy = policy
         policy.eval()
         for p in policy.parameters():
@@ -196,7 +204,7 @@ class GrootAdapter(MinePolicyAdapter):
             b, t = images.shape[:2]
             x = p.transforms(rearrange(images.float(), "b t h w c -> (b t) c h w"))
             x = p.updim(p.backbone(x)[-1])
-            out.append(rearrange(x, "(b t) c h w -> b t c h w", b=b, t=t))
+            out.append(rearrange(x, "(b t) c h w -> b t c h w", b=b, t=t).to(self.feature_dtype))
         return torch.cat(out, dim=1)
 
 
@@ -214,6 +222,7 @@ def load_adapter(
     frame_size: int | None = None,
     chunk: int | None = None,
     videos: str | None = None,
+    feature_dtype: str = "float32",
 ) -> GrootAdapter:
     """Weights from `checkpoint` (a local folder or a hub id; default $GOALBANK_GROOT_CHECKPOINT,
     else MineStudio's released GROOT on the hub)."""
@@ -222,4 +231,11 @@ def load_adapter(
     checkpoint = checkpoint or os.environ.get("GOALBANK_GROOT_CHECKPOINT") or HUB_ID
     with offline_backbone():
         policy = load_pretrained(GrootPolicy, checkpoint, hub_hint=HUB_HINT)
-    return GrootAdapter(policy, source=checkpoint, frame_size=frame_size, chunk=chunk, videos=videos)
+    return GrootAdapter(
+        policy,
+        source=checkpoint,
+        frame_size=frame_size,
+        chunk=chunk,
+        videos=videos,
+        feature_dtype=feature_dtype,
+    )
