@@ -32,6 +32,7 @@ TUTORIAL = {  # minestudio/tutorials/offline/3_pretrain_groots/groot_config.yaml
 
 def main() -> None:
     from goalbank.adapters.groot.adapter import GrootAdapter, build_policy
+
     from goalbank.protocol import TrajectoryBatch
 
     ap = argparse.ArgumentParser()

@@ -25,6 +25,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 def main() -> None:
     from goalbank.adapters.smolvla.adapter import load_adapter
     from goalbank.adapters.smolvla.tiny import TinySmolVLAConfig, write_tiny_smolvla
+
     from goalbank.evaluate import env_factory
     from goalbank.protocol import TrajectoryBatch
     from goalbank.rollout import SerialEnvPool, collect
