@@ -83,20 +83,35 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def adapters(json_out: JsonOption = False) -> None:
         """List registered adapter families and whether their dependencies are installed."""
+        from rich.markup import escape
+
+        from goalbank.errors import GoalbankError
         from goalbank.registry import families
 
-        rows = [
-            {
-                "name": f.name,
-                "description": f.description,
-                "extra": f.extra,
-                "weights": f.weights,
-                "requires": list(f.requires),
-                "missing": f.missing(),
-                "ready": not f.missing(),
-            }
-            for f in families().values()
-        ]
+        def problems(f) -> list[str]:
+            missing = f.missing()
+            if missing or not f.preflight:
+                return missing
+            try:  # e.g. the Minecraft engine, Java, a virtual display
+                f.check_ready(None)
+            except GoalbankError as e:
+                return [e.message.split(": ", 1)[-1]]
+            return []
+
+        rows = []
+        for f in families().values():
+            missing = problems(f)
+            rows.append(
+                {
+                    "name": f.name,
+                    "description": f.description,
+                    "extra": f.extra,
+                    "weights": f.weights,
+                    "requires": list(f.requires),
+                    "missing": missing,
+                    "ready": not missing,
+                }
+            )
         if json_out:
             return print_json(rows)
         table = Table(title="adapters")
@@ -105,10 +120,10 @@ def register(app: typer.Typer) -> None:
         for r in rows:
             table.add_row(
                 r["name"],
-                r["description"],
-                f"goalbank[{r['extra']}]" if r["extra"] else "core",
-                r["weights"],
-                "[green]yes[/]" if r["ready"] else f"[red]no[/] ({', '.join(r['missing'])})",
+                escape(r["description"]),
+                escape(f"goalbank[{r['extra']}]") if r["extra"] else "core",
+                escape(r["weights"]),
+                "[green]yes[/]" if r["ready"] else f"[red]no[/] ({escape('; '.join(r['missing']))})",
             )
         console.print(table)
         return None
