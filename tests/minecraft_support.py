@@ -132,10 +132,11 @@ def fake_engine(monkeypatch: Any) -> Iterator[type[FakeMinecraftEngine]]:
     from minestudio.simulator import entry
 
     FakeMinecraftEngine.instances = []
-    monkeypatch.setattr(entry, "HumanSurvival", FakeMinecraftEngine)
-    monkeypatch.setattr(entry, "check_engine", lambda *a, **k: None)
-    monkeypatch.setattr(engine, "simulator_problems", lambda: [])
-    yield FakeMinecraftEngine
+    with monkeypatch.context() as m:  # undone when the block ends, not at test teardown
+        m.setattr(entry, "HumanSurvival", FakeMinecraftEngine)
+        m.setattr(entry, "check_engine", lambda *a, **k: None)
+        m.setattr(engine, "simulator_problems", lambda: [])
+        yield FakeMinecraftEngine
 
 
 def tiny_groot(seed: int = 0) -> Any:

@@ -169,6 +169,10 @@ def test_one_full_pgt_iteration_on_minecraft_rollouts_stores_a_goal(tmp_path: Pa
     assert all(sp.changed_episodes == 0 for sp in result.splits)  # the same episodes, replayed exactly
     goal, info = goalbank.load("obsidian", bank, policy=adapter)
     assert goal.shape == (64,) and info["adapter"] == "groot"
+    # without the engine (this machine), eval reports the task as failed instead of hanging
+    monkeypatch.setenv("MINESTUDIO_DIR", str(tmp_path / "no-engine"))
+    (offline,) = evaluate_bank(bank, envs=4)
+    assert offline.status == "error" and "simulator cannot run here" in offline.error and offline.failed
 
 
 def test_worker_processes_collect_the_same_episodes_as_in_process(monkeypatch) -> None:
