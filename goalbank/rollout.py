@@ -70,6 +70,18 @@ def _step_all(envs: Sequence[Any], actions: Sequence[Any | None]) -> StepResult:
     return StepResult(obs=obs, rewards=rewards, terminated=term, truncated=trunc, infos=infos)
 
 
+def merge_steps(parts: Sequence[tuple[Any, ...]]) -> StepResult:
+    """One StepResult from the (obs, rewards, terminated, truncated, infos) of each worker, in
+    slot order."""
+    return StepResult(
+        obs=[o for p in parts for o in p[0]],
+        rewards=np.concatenate([p[1] for p in parts]),
+        terminated=np.concatenate([p[2] for p in parts]),
+        truncated=np.concatenate([p[3] for p in parts]),
+        infos=[i for p in parts for i in p[4]],
+    )
+
+
 def _worker(conn: Any, make_env: EnvFactory, n: int) -> None:
     envs = [make_env() for _ in range(n)]
     try:
@@ -123,14 +135,7 @@ class ProcessEnvPool:
         for w, k in enumerate(self._sizes):
             self._conns[w].send(("step", list(actions[start : start + k])))
             start += k
-        parts = [c.recv() for c in self._conns]
-        return StepResult(
-            obs=[o for p in parts for o in p[0]],
-            rewards=np.concatenate([p[1] for p in parts]),
-            terminated=np.concatenate([p[2] for p in parts]),
-            truncated=np.concatenate([p[3] for p in parts]),
-            infos=[i for p in parts for i in p[4]],
-        )
+        return merge_steps([c.recv() for c in self._conns])
 
     def close(self) -> None:
         for c in self._conns:

@@ -72,14 +72,9 @@ class RayEnvPool:
         for actor, k in zip(self._actors, self._sizes, strict=True):
             futures.append(actor.step.remote(list(actions[start : start + k])))
             start += k
-        parts = self._ray.get(futures)
-        return StepResult(
-            obs=[o for p in parts for o in p[0]],
-            rewards=np.concatenate([p[1] for p in parts]),
-            terminated=np.concatenate([p[2] for p in parts]),
-            truncated=np.concatenate([p[3] for p in parts]),
-            infos=[i for p in parts for i in p[4]],
-        )
+        from goalbank.rollout import merge_steps
+
+        return merge_steps(self._ray.get(futures))
 
     def close(self) -> None:
         for a in self._actors:

@@ -27,7 +27,12 @@ from typing import Any, ClassVar
 
 import torch
 from einops import rearrange
-from goalbank.adapters.minecraft.policy import MinePolicyAdapter, load_pretrained, offline_backbone
+from goalbank.adapters.minecraft.policy import (
+    MINECRAFT_TUNING,
+    MinePolicyAdapter,
+    load_pretrained,
+    offline_backbone,
+)
 
 from goalbank.errors import InvalidGoalError, NotFoundError
 from goalbank.protocol import TrajectoryBatch
@@ -72,22 +77,7 @@ def resolve_video(prompt: dict[str, Any], videos: str | None) -> Path:
 
 class GrootAdapter(MinePolicyAdapter):
     name = "groot"
-    # the paper's Minecraft recipe (Table hp_minecraft): Adam lr 1e-2 full-batch, beta 0.6,
-    # 180 positive and 180 negative samples, 1,000 evaluation episodes; goals kept by held-out
-    # pair loss as in the official code, and iterations gated on validation seeds
-    tuning_defaults: ClassVar[dict[str, Any]] = {
-        "lr": 1e-2,
-        "beta": 0.6,
-        "rollouts": 400,
-        "pairs": 180,
-        "selection": "top_bottom",
-        "select": "heldout_loss",
-        "eval_episodes": 1000,
-        "val_episodes": 100,
-        "preflight_episodes": 100,
-        "envs": 8,
-        "logp_batch": 16,
-    }
+    tuning_defaults: ClassVar[dict[str, Any]] = dict(MINECRAFT_TUNING)
 
     def __init__(
         self,

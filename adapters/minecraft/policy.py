@@ -21,6 +21,23 @@ from goalbank.protocol import ActOutput, Arrays, PolicyAdapter, TrajectoryBatch,
 
 ACTION_KEYS = ("buttons", "camera")
 
+# the paper's Minecraft recipe (Table hp_minecraft), for GROOT and STEVE-1 alike: Adam lr 1e-2
+# full-batch, beta 0.6, 180 positive and 180 negative samples, 1,000 evaluation episodes; goals
+# kept by held-out pair loss as in the official code, and iterations gated on validation seeds
+MINECRAFT_TUNING: dict[str, Any] = {
+    "lr": 1e-2,
+    "beta": 0.6,
+    "rollouts": 400,
+    "pairs": 180,
+    "selection": "top_bottom",
+    "select": "heldout_loss",
+    "eval_episodes": 1000,
+    "val_episodes": 100,
+    "preflight_episodes": 100,
+    "envs": 8,
+    "logp_batch": 16,
+}
+
 Logits = dict[str, torch.Tensor]
 
 

@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 from goalbank.adapters.groot.adapter import resolve_video
-from goalbank.adapters.minecraft.policy import MinePolicyAdapter, load_pretrained
+from goalbank.adapters.minecraft.policy import MINECRAFT_TUNING, MinePolicyAdapter, load_pretrained
 
 from goalbank.errors import InvalidGoalError, NotFoundError
 
@@ -63,22 +63,7 @@ def read_video(path: str, frames: int = VIDEO_FRAMES) -> np.ndarray:
 
 class Steve1Adapter(MinePolicyAdapter):
     name = "steve1"
-    # the paper's Minecraft recipe (Table hp_minecraft): Adam lr 1e-2 full-batch, beta 0.6,
-    # 180 positive and 180 negative samples, 1,000 evaluation episodes; goals kept by held-out
-    # pair loss as in the official code, and iterations gated on validation seeds
-    tuning_defaults: ClassVar[dict[str, Any]] = {
-        "lr": 1e-2,
-        "beta": 0.6,
-        "rollouts": 400,
-        "pairs": 180,
-        "selection": "top_bottom",
-        "select": "heldout_loss",
-        "eval_episodes": 1000,
-        "val_episodes": 100,
-        "preflight_episodes": 100,
-        "envs": 8,
-        "logp_batch": 16,
-    }
+    tuning_defaults: ClassVar[dict[str, Any]] = dict(MINECRAFT_TUNING)
 
     def __init__(
         self,
