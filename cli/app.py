@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import typer
-from goalbank.cli import bank_commands, eval_commands, task_commands, tune_commands
+from goalbank.cli import bank_commands, eval_commands, rollout_commands, task_commands, tune_commands
 from goalbank.cli.common import fail
 
 from goalbank.errors import GoalbankError
@@ -20,6 +20,7 @@ tune_commands.register(app)
 tune_commands.register_sequence(app)
 task_commands.register(app)
 eval_commands.register(app)
+rollout_commands.register(app)
 
 
 def main() -> None:

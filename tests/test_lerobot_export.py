@@ -138,3 +138,22 @@ def test_export_refuses_to_overwrite_or_half_write(
 def test_goal_version_parsing() -> None:
     assert goal_version("pusht:v12") == 12
     assert goal_version("prompt (0123abcd)") is None and goal_version("") is None
+
+
+def test_cli_export_dataset(rollouts: RolloutSet, tmp_path: Path) -> None:
+    import json
+
+    from goalbank.cli.app import app
+    from typer.testing import CliRunner
+
+    runner = CliRunner()
+    out = tmp_path / "cli-ds"
+    result = runner.invoke(
+        app, ["export-dataset", str(rollouts.root), str(out), "--repo-id", "me/x", "--json"]
+    )
+    assert result.exit_code == 0, result.output
+    assert (
+        len(json.loads(result.stdout)["index"]["episodes"]) == 3 and (out / "goalbank_index.json").is_file()
+    )
+    again = runner.invoke(app, ["export-dataset", str(rollouts.root), str(out)])
+    assert isinstance(again.exception, ConflictError)  # `goalbank` maps it to exit code 2
