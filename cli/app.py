@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import warnings
+
 import typer
 from goalbank.cli import bank_commands, eval_commands, rollout_commands, task_commands, tune_commands
 from goalbank.cli.common import fail
 
 from goalbank.errors import GoalbankError
+
+# pygame (imported by minigrid and gym-pusht) warns about pkg_resources on import: not ours to fix
+warnings.filterwarnings("ignore", message="pkg_resources is deprecated", category=UserWarning)
 
 app = typer.Typer(
     name="goalbank",
