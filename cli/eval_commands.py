@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from goalbank.cli.common import BankOption, JsonOption, console, err_console, open_bank, print_json
+from goalbank.cli.common import BankOption, JsonOption, console, err_console, open_bank, print_json, use_pool
 from rich.table import Table
 
 
@@ -90,10 +90,7 @@ def register(app: typer.Typer) -> None:
         json_out: JsonOption = False,
     ) -> None:
         """Evaluate deployed goals on their recorded scenario sets; exit 1 if any regressed or failed a check."""
-        if pool is not None:  # read by goalbank.rollout.make_pool for every pool this run builds
-            import os
-
-            os.environ["GOALBANK_POOL"] = pool
+        use_pool(pool)
         from goalbank.cli.tune_commands import parse_options
 
         from goalbank.errors import GoalbankError

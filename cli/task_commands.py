@@ -19,7 +19,6 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def tasks(tasks_dir: TasksDirOption = None, json_out: JsonOption = False) -> None:
         """List task specs and what each needs (adapter, extras, weights)."""
-        from goalbank.errors import GoalbankError
         from goalbank.registry import families, get_family
         from goalbank.tasks import available_tasks, load_task_file
 
@@ -28,12 +27,7 @@ def register(app: typer.Typer) -> None:
         for name, path in sorted(available_tasks(tasks_dir).items()):
             spec = load_task_file(path)
             fam = get_family(spec.family)
-            missing = fam.missing()
-            if not missing and fam.preflight:
-                try:  # e.g. the Minecraft engine, Java, a virtual display
-                    fam.check_ready(spec)
-                except GoalbankError as e:
-                    missing = [e.message.split(": ", 1)[-1]]
+            missing = fam.problems(spec)  # e.g. the Minecraft engine, Java, a virtual display
             also = sorted(n for n, f in all_families.items() if f.env == fam.env and n != fam.name)
             rows.append(
                 {
@@ -85,22 +79,11 @@ def register(app: typer.Typer) -> None:
         """List registered adapter families and whether their dependencies are installed."""
         from rich.markup import escape
 
-        from goalbank.errors import GoalbankError
         from goalbank.registry import families
-
-        def problems(f) -> list[str]:
-            missing = f.missing()
-            if missing or not f.preflight:
-                return missing
-            try:  # e.g. the Minecraft engine, Java, a virtual display
-                f.check_ready(None)
-            except GoalbankError as e:
-                return [e.message.split(": ", 1)[-1]]
-            return []
 
         rows = []
         for f in families().values():
-            missing = problems(f)
+            missing = f.problems()
             rows.append(
                 {
                     "name": f.name,

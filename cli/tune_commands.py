@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from goalbank.cli.common import BankOption, JsonOption, console, err_console, open_bank, print_json
+from goalbank.cli.common import BankOption, JsonOption, console, err_console, open_bank, print_json, use_pool
 from goalbank.cli.task_commands import TasksDirOption
 from rich.table import Table
 
@@ -107,10 +107,7 @@ def register(app: typer.Typer) -> None:
         json_out: JsonOption = False,
     ) -> None:
         """Tune TASK's goal with PGT and store every iteration in the bank."""
-        if pool is not None:  # read by goalbank.rollout.make_pool for every pool this run builds
-            import os
-
-            os.environ["GOALBANK_POOL"] = pool
+        use_pool(pool)
         from goalbank.pgt import plot_iterations
         from goalbank.pgt import tune as run_tune
         from goalbank.progress import make_progress
@@ -141,7 +138,6 @@ def register(app: typer.Typer) -> None:
         cfg = TuneConfig.resolve(adapter, spec.tuning, overrides)
         if spec.ranking == "human":  # people rank the rollouts: goalbank.labelled
             from goalbank.labelled import tune_from_labels
-            from goalbank.progress import make_progress
 
             with make_progress(err_console) as progress:
                 result = tune_from_labels(

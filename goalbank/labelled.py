@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from goalbank.bank.store import GoalBank
-from goalbank.errors import IncompatibleGoalError, NoPreferenceSignalError
+from goalbank.errors import NoPreferenceSignalError
 from goalbank.evaluate import env_factory
 from goalbank.pairs import load_labelled_pairs
 from goalbank.progress import bar
@@ -90,16 +90,9 @@ def tune_from_labels(
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """One labelled PGT round (see the module docstring); returns what was stored."""
-    if start is not None:
-        from goalbank.deploy import check_goal_matches_policy
+    from goalbank.pgt import start_goal
 
-        rec = bank.get(start)
-        problems = check_goal_matches_policy(rec.meta, adapter)
-        if problems:
-            raise IncompatibleGoalError(f"cannot start from {rec.ref}: " + "; ".join(problems))
-        g_ref, parent = rec.goal.to(adapter.goal_dtype), rec.version
-    else:
-        g_ref, parent = adapter.initial_goal(spec.prompt).detach().to(adapter.goal_dtype), None
+    g_ref, parent = start_goal(spec, adapter, bank, start)
     ref_label = f"{spec.name}:v{parent}" if parent is not None else f"prompt ({goal_sha256(g_ref)[:12]})"
     key = config_digest(
         {"spec": spec.to_dict(), "fp": adapter.fingerprint, "g": goal_sha256(g_ref), "n": cfg.rollouts}

@@ -164,6 +164,31 @@ def preflight(
     return out
 
 
+def start_goal(
+    spec: TaskSpec, adapter: PolicyAdapter, bank: GoalBank, start: str | None
+) -> tuple[torch.Tensor, int | None]:
+    """The goal a run starts from, and its bank version: a stored goal (`--from`), checked
+    against this policy, or the prompt's (no version yet)."""
+    if start is not None:
+        rec = bank.get(start)
+        from goalbank.deploy import check_goal_matches_policy
+
+        problems = check_goal_matches_policy(rec.meta, adapter)
+        if problems:
+            raise IncompatibleGoalError(
+                f"cannot start from {rec.ref}: " + "; ".join(problems),
+                hint="start from the prompt instead (omit --from)",
+            )
+        g0, version = rec.goal.to(adapter.goal_dtype), rec.version
+    else:
+        g0, version = adapter.initial_goal(spec.prompt).detach().to(adapter.goal_dtype), None
+    if tuple(g0.shape) != tuple(adapter.goal_shape):
+        raise IncompatibleGoalError(
+            f"initial goal has shape {tuple(g0.shape)}, the policy takes {adapter.goal_shape}"
+        )
+    return g0, version
+
+
 def tune(
     spec: TaskSpec,
     adapter: PolicyAdapter,
@@ -195,23 +220,7 @@ def tune(
     from goalbank.registry import get_family
 
     get_family(spec.family).check_ready(spec)
-    if start is not None:
-        rec = bank.get(start)
-        from goalbank.deploy import check_goal_matches_policy
-
-        problems = check_goal_matches_policy(rec.meta, adapter)
-        if problems:
-            raise IncompatibleGoalError(
-                f"cannot start from {rec.ref}: " + "; ".join(problems),
-                hint="start from the prompt instead (omit --from)",
-            )
-        g0, start_version = rec.goal.to(adapter.goal_dtype), rec.version
-    else:
-        g0, start_version = adapter.initial_goal(spec.prompt).detach().to(adapter.goal_dtype), None
-    if tuple(g0.shape) != tuple(adapter.goal_shape):
-        raise IncompatibleGoalError(
-            f"initial goal has shape {tuple(g0.shape)}, the policy takes {adapter.goal_shape}"
-        )
+    g0, start_version = start_goal(spec, adapter, bank, start)
     key = config_digest(
         {"cfg": cfg.__dict__, "spec": spec.to_dict(), "fp": adapter.fingerprint, "g0": goal_sha256(g0)}
     )

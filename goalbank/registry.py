@@ -44,6 +44,20 @@ class Family:
         if check is not None:
             check(spec)
 
+    def problems(self, spec: Any = None) -> list[str]:
+        """What stops this family from running here (packages, then its preflight), for
+        listings that report rather than fail."""
+        from goalbank.errors import GoalbankError
+
+        missing = self.missing()
+        if missing or not self.preflight:
+            return missing
+        try:
+            self.check_ready(spec)
+        except GoalbankError as e:
+            return [e.message]
+        return []
+
     def missing(self) -> list[str]:
         return [m for m in self.requires if importlib.util.find_spec(m.split(".")[0]) is None]
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from goalbank.errors import MissingDependencyError
 from goalbank.protocol import StepResult
+from goalbank.rollout import _step_all, merge_steps
 
 EnvFactory = Any
 
@@ -30,8 +31,6 @@ class _EnvGroup:
         return self.envs[slot].reset(seed=seed)[0]
 
     def step(self, actions: list[Any]) -> tuple[list[Any], np.ndarray, np.ndarray, np.ndarray, list[dict]]:
-        from goalbank.rollout import _step_all
-
         r = _step_all(self.envs, actions)
         return r.obs, r.rewards, r.terminated, r.truncated, r.infos
 
@@ -72,8 +71,6 @@ class RayEnvPool:
         for actor, k in zip(self._actors, self._sizes, strict=True):
             futures.append(actor.step.remote(list(actions[start : start + k])))
             start += k
-        from goalbank.rollout import merge_steps
-
         return merge_steps(self._ray.get(futures))
 
     def close(self) -> None:

@@ -64,8 +64,6 @@ def test_validate_options() -> None:
 
 
 def test_pusht_through_lerobots_env_path() -> None:
-    pytest.importorskip("lerobot")
-    pytest.importorskip("gym_pusht")
     from goalbank.adapters.lerobot_envs.env import PUSHT_TASK, env_factory
 
     spec = load_task("pusht")

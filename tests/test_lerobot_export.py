@@ -12,9 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-pytest.importorskip("lerobot")
-
 from goalbank.adapters.lerobot_envs.export import (
     INDEX_FORMAT,
     export_lerobot_dataset,

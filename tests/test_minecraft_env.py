@@ -10,15 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from goalbank.adapters.minecraft.env import MinecraftTaskEnv, env_factory
+
+from goalbank.errors import MissingDependencyError, TaskSpecError
+from goalbank.tasks import load_task
+from tests.minecraft_support import TARGET, fake_engine, tiny_groot, write_video
 
 pytestmark = pytest.mark.minecraft
-pytest.importorskip("minestudio")
-
-from goalbank.adapters.minecraft.env import MinecraftTaskEnv, env_factory  # noqa: E402
-
-from goalbank.errors import MissingDependencyError, TaskSpecError  # noqa: E402
-from goalbank.tasks import load_task  # noqa: E402
-from tests.minecraft_support import TARGET, fake_engine, tiny_groot, write_video  # noqa: E402
 
 OPTIONS = {
     "init_commands": ["/time set day"],
@@ -203,7 +201,6 @@ def test_worker_processes_collect_the_same_episodes_as_in_process(monkeypatch) -
 
 def test_ray_actors_collect_the_same_episodes(monkeypatch) -> None:
     """MineStudio runs its simulators in Ray actors; so can goalbank (`--pool ray`)."""
-    pytest.importorskip("ray")
     import torch
     from goalbank.adapters.groot.adapter import GrootAdapter
 

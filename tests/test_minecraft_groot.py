@@ -6,15 +6,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from goalbank.adapters.groot.adapter import GrootAdapter, load_adapter
+
+from goalbank.errors import InvalidGoalError, NotFoundError
+from goalbank.protocol import TrajectoryBatch
+from tests.minecraft_support import tiny_groot, write_video
 
 pytestmark = pytest.mark.minecraft
-pytest.importorskip("minestudio")
-
-from goalbank.adapters.groot.adapter import GrootAdapter, load_adapter  # noqa: E402
-
-from goalbank.errors import InvalidGoalError, NotFoundError  # noqa: E402
-from goalbank.protocol import TrajectoryBatch  # noqa: E402
-from tests.minecraft_support import tiny_groot, write_video  # noqa: E402
 
 FRAME = 32
 

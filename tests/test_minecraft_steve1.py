@@ -6,15 +6,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from goalbank.adapters.steve1.adapter import Steve1Adapter
+
+from goalbank.errors import NotFoundError
+from goalbank.protocol import TrajectoryBatch
+from tests.minecraft_support import tiny_steve, word_tokenizer, write_video
 
 pytestmark = pytest.mark.minecraft
-pytest.importorskip("minestudio")
-
-from goalbank.adapters.steve1.adapter import Steve1Adapter  # noqa: E402
-
-from goalbank.errors import NotFoundError  # noqa: E402
-from goalbank.protocol import TrajectoryBatch  # noqa: E402
-from tests.minecraft_support import tiny_steve, word_tokenizer, write_video  # noqa: E402
 
 
 @pytest.fixture(scope="module")

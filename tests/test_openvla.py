@@ -14,10 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-pytest.importorskip("transformers")
-pytest.importorskip("lerobot")
-
 from goalbank.adapters.openvla.adapter import OpenVLAAdapter, load_adapter
 from goalbank.adapters.openvla.modeling_openvla import ActionTokenizer
 from goalbank.adapters.openvla.tiny import TinyOpenVLAConfig, write_tiny_openvla

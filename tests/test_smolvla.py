@@ -17,9 +17,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-pytest.importorskip("lerobot")
-
 from goalbank.adapters.smolvla.adapter import (
     LANG_TOKENS,
     SmolVLAAdapter,

@@ -9,7 +9,7 @@ Actions are MineStudio's agent format: `buttons` (8641 joint button combinations
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -158,10 +158,8 @@ class MinePolicyAdapter(PolicyAdapter):
     def env_action(self, actions: Arrays, index: int) -> Any:
         return {k: np.asarray(actions[k][index]).reshape(1).astype(np.int64) for k in ACTION_KEYS}
 
-    def chunked(
-        self,
-        batch: TrajectoryBatch,
-        step: Callable[[slice, Any], tuple[Logits, Any]],
+    def log_probs(
+        self, batch: TrajectoryBatch, goal: torch.Tensor, features: Any | None = None
     ) -> torch.Tensor:
         """Log-probs (N, T) evaluated `self.chunk` steps at a time, the recurrent state carried
         from chunk to chunk (the decoder's memory is finite, so one forward over a long
@@ -170,19 +168,11 @@ class MinePolicyAdapter(PolicyAdapter):
         out = []
         for s in range(0, batch.horizon, self.chunk):
             sl = slice(s, min(s + self.chunk, batch.horizon))
-            logits, state = step(sl, state)
+            feats = None if features is None else features[:, sl]
+            logits, state = self._forward(batch.obs["image"][:, sl], goal, state, feats)
             actions = {k: batch.actions[k][:, sl].long().reshape(batch.size, -1, 1) for k in ACTION_KEYS}
             out.append(self.policy.pi_head.logprob(actions, renormalise(logits)))
         return torch.cat(out, dim=1)
-
-    def log_probs(
-        self, batch: TrajectoryBatch, goal: torch.Tensor, features: Any | None = None
-    ) -> torch.Tensor:
-        def step(sl: slice, state: Any) -> tuple[Logits, Any]:
-            feats = None if features is None else features[:, sl]
-            return self._forward(batch.obs["image"][:, sl], goal, state, feats)
-
-        return self.chunked(batch, step)
 
     def check_goal(self, goal: torch.Tensor) -> None:
         if tuple(goal.shape) != tuple(self.goal_shape):
