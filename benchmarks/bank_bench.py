@@ -87,7 +87,7 @@ def main() -> None:
         def list_all_headers() -> None:
             for t in bank.tasks():
                 for v in bank.versions(t):
-                    bank._read_info(t, v)
+                    bank.read_header_info(t, v)
 
         def list_all_indexed() -> None:
             for t in bank.tasks():

@@ -22,11 +22,11 @@ from rich.console import Console
 
 from goalbank.bank.store import GoalBank
 from goalbank.baselines.full_finetune import run_finetune_sequence
+from goalbank.config import TuneConfig
 from goalbank.continual import plot_matrices, run_goalbank_sequence
 from goalbank.progress import make_progress
 from goalbank.registry import get_family
 from goalbank.tasks import load_task
-from goalbank.tuner import TuneConfig
 
 
 def main() -> None:
@@ -44,8 +44,7 @@ def main() -> None:
     console = Console(stderr=True)
     specs = [load_task(t) for t in args.tasks]
     family = get_family(specs[0].family)
-    make = family.load("adapter")
-    adapter = make(specs[0])
+    adapter = family.build_adapter(specs[0])
     cfg = TuneConfig.resolve(adapter, specs[0].tuning, {"iterations": args.iterations, "eval_episodes": 300})
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp, make_progress(console) as progress:
@@ -59,7 +58,7 @@ def main() -> None:
             log=console.print,
         )
         ft = run_finetune_sequence(
-            specs, make(specs[0]), cfg, lr=args.finetune_lr, episodes=args.episodes, progress=progress
+            specs, family.build_adapter(specs[0]), cfg, lr=args.finetune_lr, episodes=args.episodes, progress=progress
         )
     out = {
         "tasks": args.tasks,

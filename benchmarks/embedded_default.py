@@ -4,7 +4,7 @@ canonical phrase, on BabyAI, in and out of distribution, on paired seeds with 95
     python benchmarks/embedded_default.py                 # 3 tasks x 2 tuning seeds + robustness
     python benchmarks/embedded_default.py --quick         # a small smoke run
 
-For every (task, seed) it runs `goalbank.pgt.tune` (3 iterations, the per-task defaults), BC
+For every (task, seed) it runs `goalbank.algorithm.tune` (3 iterations, the per-task defaults), BC
 on positives (goal only, the first iteration's data), and evaluates the canonical-grammar
 phrase on the same evaluation seeds. It then tunes one task from 5 different initial prompts
 (the paper's robustness experiment). Writes JSON and a PNG in the style of the paper's
@@ -24,14 +24,14 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from goalbank.algorithm import tune
 from goalbank.bank.store import GoalBank
+from goalbank.config import TuneConfig
 from goalbank.evaluate import evaluate_goal
-from goalbank.pgt import tune
 from goalbank.progress import make_progress
 from goalbank.registry import get_family
 from goalbank.stats import mean_ci, paired_diff_ci, paired_test, relative_improvement
 from goalbank.tasks import load_task
-from goalbank.tuner import TuneConfig
 
 ROBUSTNESS_PROMPTS = [
     "collect the blue cube",
@@ -50,7 +50,7 @@ def run_one(
     task: str, seed: int, episodes: int, overrides: dict[str, Any], console: Console
 ) -> dict[str, Any]:
     spec = load_task(task)
-    adapter = get_family("babyai").load("adapter")(spec)
+    adapter = get_family("babyai").build_adapter(spec)
     cfg = TuneConfig.resolve(adapter, spec.tuning, {**overrides, "seed": seed, "eval_episodes": episodes})
     out: dict[str, Any] = {
         "task": task,
@@ -119,7 +119,7 @@ def run_robustness(
     import dataclasses
 
     base_spec = load_task(task)
-    adapter = get_family("babyai").load("adapter")(base_spec)
+    adapter = get_family("babyai").build_adapter(base_spec)
     rows = []
     for text in prompts:
         spec = dataclasses.replace(base_spec, prompt={"kind": "text", "text": text})

@@ -26,9 +26,10 @@ def main() -> None:
     from goalbank.adapters.smolvla.adapter import load_adapter
     from goalbank.adapters.smolvla.tiny import TinySmolVLAConfig, write_tiny_smolvla
 
-    from goalbank.evaluate import env_factory
+    from goalbank.envs import env_factory
+    from goalbank.pools import SerialEnvPool
     from goalbank.protocol import TrajectoryBatch
-    from goalbank.rollout import SerialEnvPool, collect
+    from goalbank.rollout import collect
     from goalbank.tasks import load_task
 
     ap = argparse.ArgumentParser()
@@ -48,7 +49,7 @@ def main() -> None:
         trajs, _ = collect(
             adapter, pool, g_ref, list(range(args.trajectories)), max_steps=args.steps,
             scenario="bench", goal_ref="prompt", salt="bench",
-        )  # fmt: skip
+        )
     finally:
         pool.close()
     batch = TrajectoryBatch.from_trajectories(trajs)
@@ -72,7 +73,7 @@ def main() -> None:
     s_shared = float(shared_t.std(dim=0).mean())
     s_indep = float(indep_t.std(dim=0).mean())
     print(f"{args.trajectories} PushT trajectories x {args.steps} steps, {args.repeats} draw seeds, "
-          f"goal change {args.perturb} per entry")  # fmt: skip
+          f"goal change {args.perturb} per entry")
     print(f"logp(goal) - logp(ref) per trajectory: mean {float(shared_t.mean()):+.4f}")
     print(f"  noise (std across draw seeds), shared draws:      {s_shared:.4f}")
     print(f"  noise (std across draw seeds), independent draws: {s_indep:.4f}")

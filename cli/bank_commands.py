@@ -57,7 +57,7 @@ def register(app: typer.Typer) -> None:
                 )
             if json_out:
                 return print_json(rows)
-            table = Table(title=f"{task} ({gb.root})")
+            table = Table(title=f"{task} ({gb.location})")
             for col in ("version", "parent", "aliases", "method", "created", "id", "ood"):
                 table.add_column(col)
             for r, info in zip(rows, infos, strict=True):
@@ -90,7 +90,7 @@ def register(app: typer.Typer) -> None:
             )
         if json_out:
             return print_json([{k: v for k, v in r.items() if k != "_meta"} for r in rows])
-        table = Table(title=f"goal bank {gb.root}")
+        table = Table(title=f"goal bank {gb.location}")
         for col in ("task", "versions", "latest", "aliases", "adapter", "prompt", "id", "ood"):
             table.add_column(col, overflow="fold")
         for r in rows:
@@ -105,7 +105,7 @@ def register(app: typer.Typer) -> None:
                 _metric_text(r["_meta"], "ood"),
             )
         if not rows:
-            console.print(f"[dim]bank {gb.root} is empty[/]")
+            console.print(f"[dim]bank {gb.location} is empty[/]")
         else:
             console.print(table)
         return None

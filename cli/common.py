@@ -37,14 +37,6 @@ def print_json(obj: Any) -> None:
     sys.stdout.write(json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
 
 
-def use_pool(pool: str | None) -> None:
-    """`--pool`: the worker kind every pool of this run uses (read by goalbank.rollout.make_pool)."""
-    if pool is not None:
-        import os
-
-        os.environ["GOALBANK_POOL"] = pool
-
-
 def fail(err: GoalbankError) -> None:
     from rich.markup import escape  # messages name extras such as goalbank[minecraft]
 

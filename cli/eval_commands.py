@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from goalbank.cli.common import BankOption, JsonOption, console, err_console, open_bank, print_json, use_pool
+from goalbank.cli.common import BankOption, JsonOption, console, err_console, open_bank, print_json
 from rich.table import Table
 
 
@@ -83,14 +83,13 @@ def register(app: typer.Typer) -> None:
         envs: Annotated[int, typer.Option(help="Parallel environments.")] = 64,
         workers: Annotated[int, typer.Option(help="Environment worker processes (0: in-process).")] = 0,
         pool: Annotated[
-            str | None, typer.Option(help="Worker kind with --workers: process (default) or ray.")
-        ] = None,
+            str, typer.Option(help="Worker kind with --workers: process (default) or ray.")
+        ] = "process",
         plot: Annotated[Path | None, typer.Option(help="Write a PNG of scores and CIs.")] = None,
         bank: BankOption = None,
         json_out: JsonOption = False,
     ) -> None:
         """Evaluate deployed goals on their recorded scenario sets; exit 1 if any regressed or failed a check."""
-        use_pool(pool)
         from goalbank.cli.tune_commands import parse_options
 
         from goalbank.errors import GoalbankError
@@ -111,6 +110,7 @@ def register(app: typer.Typer) -> None:
                 adapter_options=parse_options(adapter_option),
                 envs=envs,
                 workers=workers,
+                pool=pool,
                 progress=progress,
             )
         png = plot_eval(results, plot) if plot else None

@@ -1,12 +1,17 @@
-"""Discovery: `goalbank tasks` and `goalbank adapters`."""
+"""Discovery: `goalbank tasks` and `goalbank adapters`.
+
+Both only read task specs and each family's light `FAMILY` declaration, so neither imports
+torch nor a simulator (tests/test_plugins.py checks). A plug-in that fails to load is listed
+with its error rather than hidden, and never stops the others from being listed.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
-from goalbank.cli.common import JsonOption, console, print_json
+from goalbank.cli.common import JsonOption, console, err_console, print_json
 from rich.table import Table
 
 TasksDirOption = Annotated[
@@ -15,98 +20,176 @@ TasksDirOption = Annotated[
 ]
 
 
+def _task_row(name: str, path: Path, spec: Any, families: dict[str, Any]) -> dict[str, Any]:
+    """One task: what runs it and whether it can run here."""
+    fam = families[spec.family]
+    missing = fam.problems(spec)  # e.g. the Minecraft engine, Java, a virtual display
+    also = sorted(n for n, f in families.items() if f.env == fam.env and n != fam.name)
+    return {
+        "name": name,
+        "family": spec.family,
+        "also_runs_with": also,
+        "ranking": spec.ranking,
+        "metric": spec.metric,
+        "max_steps": spec.max_steps,
+        "prompt": spec.prompt.get("text", spec.prompt.get("path")),
+        "canonical_prompt": spec.canonical_prompt,
+        "splits": ["train", *spec.eval],
+        "extra": fam.extra,
+        "weights": fam.weights,
+        "needs": list(spec.needs),
+        "missing": missing,
+        "ready": not missing,
+        "path": str(path),
+    }
+
+
+def _broken_task_row(name: str, path: Path, spec: Any, plugin: Any) -> dict[str, Any]:
+    """A task whose family's plug-in failed to load: listed, not ready, with the reason."""
+    return {
+        "name": name,
+        "family": spec.family,
+        "also_runs_with": [],
+        "ranking": spec.ranking,
+        "metric": spec.metric,
+        "max_steps": spec.max_steps,
+        "prompt": spec.prompt.get("text", spec.prompt.get("path")),
+        "canonical_prompt": spec.canonical_prompt,
+        "splits": ["train", *spec.eval],
+        "extra": None,
+        "weights": "none",
+        "needs": list(spec.needs),
+        "missing": [plugin.as_error().message],
+        "ready": False,
+        "path": str(path),
+    }
+
+
+def _warn_broken(plugins: tuple[Any, ...]) -> None:
+    from rich.markup import escape
+
+    for plugin in plugins:
+        err_console.print(
+            f"[yellow]warning:[/] adapter plug-in {escape(plugin.name)!r} failed to load "
+            f"({escape(plugin.error)}); see `goalbank adapters`",
+            highlight=False,
+        )
+
+
+def _print_tasks_table(rows: list[dict[str, Any]]) -> None:
+    from rich.markup import escape
+
+    table = Table(title="tasks")
+    for col in ("task", "adapter", "metric", "prompt", "needs", "ready"):
+        table.add_column(col, overflow="fold")
+    for r in rows:
+        needs = ", ".join(
+            filter(
+                None,
+                [
+                    f"goalbank[{r['extra']}]" if r["extra"] else "",
+                    r["weights"] if r["weights"] != "none" else "",
+                    *r["needs"],
+                ],
+            )
+        )
+        ready = "[green]yes[/]" if r["ready"] else f"[red]no[/] ({escape('; '.join(r['missing']))})"
+        adapter = r["family"] + (f" (or {', '.join(r['also_runs_with'])})" if r["also_runs_with"] else "")
+        metric = r["metric"] + (" (people rank)" if r["ranking"] == "human" else "")
+        prompt = r["prompt"] if len(r["prompt"] or "") <= 48 else r["prompt"][:47] + "…"
+        table.add_row(r["name"], adapter, metric, escape(prompt or "-"), escape(needs or "-"), ready)
+    console.print(table)
+
+
+def _family_row(name: str, family: Any, package: str | None) -> dict[str, Any]:
+    missing = family.problems()
+    return {
+        "name": name,
+        "description": family.description,
+        "package": package,
+        "extra": family.extra,
+        "weights": family.weights,
+        "requires": list(family.requires),
+        "missing": missing,
+        "ready": not missing,
+        "broken": False,
+        "error": None,
+    }
+
+
+def _broken_row(plugin: Any) -> dict[str, Any]:
+    return {
+        "name": plugin.name,
+        "description": f"broken plug-in: {plugin.target} did not load",
+        "package": plugin.distribution,
+        "extra": None,
+        "weights": "none",
+        "requires": [],
+        "missing": [plugin.error],
+        "ready": False,
+        "broken": True,
+        "error": plugin.error,
+    }
+
+
+def _print_adapters_table(rows: list[dict[str, Any]]) -> None:
+    from rich.markup import escape
+
+    table = Table(title="adapters")
+    for col in ("adapter", "description", "package", "install", "weights", "ready"):
+        table.add_column(col, overflow="fold")
+    for r in rows:
+        if r["broken"]:
+            ready = f"[red]broken[/] ({escape(r['error'])})"
+        elif r["ready"]:
+            ready = "[green]yes[/]"
+        else:
+            ready = f"[red]no[/] ({escape('; '.join(r['missing']))})"
+        table.add_row(
+            r["name"],
+            escape(r["description"]),
+            escape(r["package"] or "-"),
+            escape(f"goalbank[{r['extra']}]") if r["extra"] else "core",
+            escape(r["weights"]),
+            ready,
+        )
+    console.print(table)
+
+
 def register(app: typer.Typer) -> None:
     @app.command()
     def tasks(tasks_dir: TasksDirOption = None, json_out: JsonOption = False) -> None:
         """List task specs and what each needs (adapter, extras, weights)."""
-        from goalbank.registry import families, get_family
-        from goalbank.tasks import available_tasks, load_task_file
+        from goalbank.registry import broken_plugins, families
+        from goalbank.tasks import available_tasks, check_with_family, read_task_file
 
-        rows = []
         all_families = families()
+        _warn_broken(broken_plugins())
+        # a broken entry point whose name a working family also has does not stop that family
+        broken = {p.name: p for p in broken_plugins() if p.name not in all_families}
+        rows = []
         for name, path in sorted(available_tasks(tasks_dir).items()):
-            spec = load_task_file(path)
-            fam = get_family(spec.family)
-            missing = fam.problems(spec)  # e.g. the Minecraft engine, Java, a virtual display
-            also = sorted(n for n, f in all_families.items() if f.env == fam.env and n != fam.name)
-            rows.append(
-                {
-                    "name": name,
-                    "family": spec.family,
-                    "also_runs_with": also,
-                    "ranking": spec.ranking,
-                    "metric": spec.metric,
-                    "max_steps": spec.max_steps,
-                    "prompt": spec.prompt.get("text", spec.prompt.get("path")),
-                    "canonical_prompt": spec.canonical_prompt,
-                    "splits": ["train", *spec.eval],
-                    "extra": fam.extra,
-                    "weights": fam.weights,
-                    "needs": list(spec.needs),
-                    "missing": missing,
-                    "ready": not missing,
-                    "path": str(path),
-                }
-            )
+            spec = read_task_file(path)
+            plugin = broken.get(spec.family)
+            if plugin is not None:
+                rows.append(_broken_task_row(name, path, spec, plugin))
+            else:
+                rows.append(_task_row(name, path, check_with_family(spec), all_families))
         if json_out:
             return print_json(rows)
-        from rich.markup import escape
-
-        table = Table(title="tasks")
-        for col in ("task", "adapter", "metric", "prompt", "needs", "ready"):
-            table.add_column(col, overflow="fold")
-        for r in rows:
-            needs = ", ".join(
-                filter(
-                    None,
-                    [
-                        f"goalbank[{r['extra']}]" if r["extra"] else "",
-                        r["weights"] if r["weights"] != "none" else "",
-                        *r["needs"],
-                    ],
-                )
-            )
-            ready = "[green]yes[/]" if r["ready"] else f"[red]no[/] ({escape('; '.join(r['missing']))})"
-            adapter = r["family"] + (f" (or {', '.join(r['also_runs_with'])})" if r["also_runs_with"] else "")
-            metric = r["metric"] + (" (people rank)" if r["ranking"] == "human" else "")
-            prompt = r["prompt"] if len(r["prompt"] or "") <= 48 else r["prompt"][:47] + "…"
-            table.add_row(r["name"], adapter, metric, escape(prompt or "-"), escape(needs or "-"), ready)
-        console.print(table)
+        _print_tasks_table(rows)
         return None
 
     @app.command()
     def adapters(json_out: JsonOption = False) -> None:
-        """List registered adapter families and whether their dependencies are installed."""
-        from rich.markup import escape
+        """List adapter families (built-in and plug-ins), whether their dependencies are
+        installed, and any plug-in that failed to load."""
+        from goalbank.registry import discover
 
-        from goalbank.registry import families
-
-        rows = []
-        for f in families().values():
-            missing = f.problems()
-            rows.append(
-                {
-                    "name": f.name,
-                    "description": f.description,
-                    "extra": f.extra,
-                    "weights": f.weights,
-                    "requires": list(f.requires),
-                    "missing": missing,
-                    "ready": not missing,
-                }
-            )
+        found = discover()
+        rows = [_family_row(n, f, found.packages.get(n)) for n, f in sorted(found.families.items())]
+        rows += [_broken_row(p) for p in found.broken]
         if json_out:
             return print_json(rows)
-        table = Table(title="adapters")
-        for col in ("adapter", "description", "install", "weights", "ready"):
-            table.add_column(col, overflow="fold")
-        for r in rows:
-            table.add_row(
-                r["name"],
-                escape(r["description"]),
-                escape(f"goalbank[{r['extra']}]") if r["extra"] else "core",
-                escape(r["weights"]),
-                "[green]yes[/]" if r["ready"] else f"[red]no[/] ({escape('; '.join(r['missing']))})",
-            )
-        console.print(table)
+        _print_adapters_table(rows)
         return None

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from goalbank.cli.common import BankOption, JsonOption, console, err_console, open_bank, print_json, use_pool
+from goalbank.cli.common import BankOption, JsonOption, console, err_console, open_bank, print_json
 from goalbank.cli.task_commands import TasksDirOption
 from rich.table import Table
 
@@ -64,8 +64,9 @@ def register(app: typer.Typer) -> None:
         iterations: Annotated[int | None, typer.Option(help="PGT iterations (paper: up to 3).")] = None,
         rollouts: Annotated[int | None, typer.Option(help="Rollouts per iteration (N).")] = None,
         pairs: Annotated[int | None, typer.Option("--pairs", "-S", help="Pairs per iteration (S).")] = None,
-        selection: Annotated[
-            str | None, typer.Option(help="success (sample among successes) | top_bottom (paper).")
+        pair_mode: Annotated[
+            str | None,
+            typer.Option(help="How pairs are formed: success (sample among successes) | top_bottom (paper)."),
         ] = None,
         loss: Annotated[str | None, typer.Option(help="dpo | ipo | slic | bc.")] = None,
         beta: Annotated[float | None, typer.Option(help="Preference strength (paper 0.6).")] = None,
@@ -91,7 +92,15 @@ def register(app: typer.Typer) -> None:
             typer.Option("--adapter-option", "-O", help="key=value for the adapter (e.g. checkpoint)."),
         ] = None,
         run_dir: Annotated[
-            Path | None, typer.Option(help="Where rollouts and results go (default: BANK/runs/...).")
+            Path | None, typer.Option(help="This run's folder (default: a folder named by the inputs under --runs-root).")
+        ] = None,
+        runs_root: Annotated[
+            Path | None,
+            typer.Option(
+                help="Where run folders go (default: $GOALBANK_RUNS, else BANK/runs).",
+                envvar="GOALBANK_RUNS",
+                show_envvar=True,
+            ),
         ] = None,
         plot: Annotated[Path | None, typer.Option(help="Also write the iteration figure here (PNG).")] = None,
         labels: Annotated[
@@ -107,74 +116,66 @@ def register(app: typer.Typer) -> None:
         json_out: JsonOption = False,
     ) -> None:
         """Tune TASK's goal with PGT and store every iteration in the bank."""
-        use_pool(pool)
-        from goalbank.pgt import plot_iterations
-        from goalbank.pgt import tune as run_tune
-        from goalbank.progress import make_progress
+        from goalbank.config import TuneConfig
         from goalbank.registry import get_family
         from goalbank.tasks import load_task, with_family
-        from goalbank.tuner import TuneConfig
 
         spec = with_family(load_task(task, tasks_dir), adapter_name)
         family = get_family(spec.family)
         family.check_ready(spec)  # a missing simulator fails here, before weights or rollouts
         gb = open_bank(bank)
-        options = parse_options(adapter_option)
-        adapter = family.load("adapter")(spec, **options)
+        adapter = family.build_adapter(spec, parse_options(adapter_option))
         overrides = {
-            "iterations": iterations,
-            "rollouts": rollouts,
-            "pairs": pairs,
-            "selection": selection,
-            "loss": loss,
-            "beta": beta,
-            "lr": lr,
-            "epochs": epochs,
-            "eval_episodes": eval_episodes,
-            "envs": envs,
-            "workers": workers,
-            "seed": seed,
+            "iterations": iterations, "rollouts": rollouts, "pairs": pairs, "pair_mode": pair_mode,
+            "loss": loss, "beta": beta, "lr": lr, "epochs": epochs, "eval_episodes": eval_episodes,
+            "envs": envs, "workers": workers, "pool": pool, "seed": seed,
         }
         cfg = TuneConfig.resolve(adapter, spec.tuning, overrides)
+        where = {"run_dir": run_dir, "runs_root_dir": runs_root}
         if spec.ranking == "human":  # people rank the rollouts: goalbank.labelled
-            from goalbank.labelled import tune_from_labels
-
-            with make_progress(err_console) as progress:
-                result = tune_from_labels(
-                    spec, adapter, gb, cfg, labels=labels, start=start, adapter_options=options,
-                    run_dir=run_dir, progress=progress, log=err_console.print,
-                )  # fmt: skip
-            if json_out:
-                return print_json(result)
-            v = result["version"]
-            console.print(f"stored {spec.name}:v{v}" if v else "nothing stored (goal unchanged)")
-            return None
+            return tune_labelled(spec, adapter, gb, cfg, labels, start, where, json_out)
         err_console.print(
             f"tuning [bold]{spec.name}[/] with {adapter.name} ({adapter.fingerprint[:19]}…), "
-            f"prompt {spec.prompt.get('text', spec.prompt.get('path'))!r}, bank {gb.root}"
+            f"prompt {spec.prompt.get('text', spec.prompt.get('path'))!r}, bank {gb.location}"
         )
+        from goalbank.algorithm import tune as run_tune
+        from goalbank.progress import make_progress
+
         with make_progress(err_console) as progress:
-            report = run_tune(
-                spec,
-                adapter,
-                gb,
-                cfg,
-                run_dir=run_dir,
-                start=start,
-                tag=tag,
-                progress=progress,
-                log=err_console.print,
-            )
-        png = plot_iterations(report, Path(report.run_dir) / "iterations.png")
-        if plot is not None:
-            plot_iterations(report, plot)
-        if json_out:
-            return print_json({**report.to_dict(), "plot": str(png) if png else None})
-        console.print(summary_table(report))
-        for note in report.notes:
-            console.print(f"[yellow]note:[/] {note}")
-        console.print(f"run: {report.run_dir}" + (f"   figure: {png}" if png else ""))
-        return None
+            report = run_tune(spec, adapter, gb, cfg, start=start, tag=tag, progress=progress,
+                              log=err_console.print, **where)
+        return print_report(report, plot, json_out)
+
+
+def tune_labelled(spec: Any, adapter: Any, gb: Any, cfg: Any, labels: Path | None, start: str | None,
+                  where: dict[str, Any], json_out: bool) -> None:
+    """A people-ranked task: rollouts to label, or a round tuned on the labels given."""
+    from goalbank.labelled import tune_from_labels
+    from goalbank.progress import make_progress
+
+    with make_progress(err_console) as progress:
+        result = tune_from_labels(spec, adapter, gb, cfg, labels=labels, start=start, progress=progress,
+                                  log=err_console.print, **where)
+    if json_out:
+        return print_json(result)
+    v = result["version"]
+    console.print(f"stored {spec.name}:v{v}" if v else "nothing stored (goal unchanged)")
+    return None
+
+
+def print_report(report: Any, plot: Path | None, json_out: bool) -> None:
+    from goalbank.report import plot_iterations
+
+    png = plot_iterations(report, Path(report.run_dir) / "iterations.png")
+    if plot is not None:
+        plot_iterations(report, plot)
+    if json_out:
+        return print_json({**report.to_dict(), "plot": str(png) if png else None})
+    console.print(summary_table(report))
+    for note in report.notes:
+        console.print(f"[yellow]note:[/] {note}")
+    console.print(f"run: {report.run_dir}" + (f"   figure: {png}" if png else ""))
+    return None
 
 
 def register_sequence(app: typer.Typer) -> None:
@@ -196,6 +197,10 @@ def register_sequence(app: typer.Typer) -> None:
             int | None, typer.Option(help="Held-out episodes per split in each tune.")
         ] = None,
         seed: Annotated[int, typer.Option(help="Tuning seed.")] = 0,
+        adapter_option: Annotated[
+            list[str] | None,
+            typer.Option("--adapter-option", "-O", help="key=value for the adapter (e.g. checkpoint)."),
+        ] = None,
         output: Annotated[
             Path | None, typer.Option(help="Folder for cl.json and cl.png (default: BANK/runs/sequence-…).")
         ] = None,
@@ -204,12 +209,14 @@ def register_sequence(app: typer.Typer) -> None:
         json_out: JsonOption = False,
     ) -> None:
         """Learn TASKS in order; after each stage re-evaluate all of them (continual-learning matrix)."""
+        from goalbank.config import TuneConfig
         from goalbank.continual import plot_matrices, run_goalbank_sequence
         from goalbank.errors import GoalbankError
+        from goalbank.fileio import stable_digest, write_json
         from goalbank.progress import make_progress
         from goalbank.registry import get_family
+        from goalbank.run_folder import runs_root
         from goalbank.tasks import load_task
-        from goalbank.tuner import TuneConfig, config_digest, save_json
 
         specs = [load_task(t, tasks_dir) for t in tasks]
         families = {s.family for s in specs}
@@ -221,70 +228,49 @@ def register_sequence(app: typer.Typer) -> None:
         family = get_family(specs[0].family)
         family.require()
         gb = open_bank(bank)
-        make = family.load("adapter")
-        adapter = make(specs[0])
-        overrides = {
-            "iterations": iterations,
-            "rollouts": rollouts,
-            "epochs": epochs,
-            "eval_episodes": eval_episodes,
-            "seed": seed,
-        }
+        options = parse_options(adapter_option)
+        adapter = family.build_adapter(specs[0], options)
+        overrides = {"iterations": iterations, "rollouts": rollouts, "epochs": epochs,
+                     "eval_episodes": eval_episodes, "seed": seed}
         cfg = TuneConfig.resolve(adapter, specs[0].tuning, overrides)
-        gb.init()
-        out = output or gb.root / "runs" / f"sequence-{config_digest([tasks, cfg.__dict__, baseline])}"
+        out = output or runs_root(gb) / f"sequence-{stable_digest([tasks, cfg.to_dict(), baseline])}"
         with make_progress(err_console) as progress:
-            matrices = [
-                run_goalbank_sequence(
-                    specs,
-                    adapter,
-                    gb,
-                    cfg,
-                    split=split,
-                    episodes=episodes,
-                    progress=progress,
-                    log=err_console.print,
-                )
-            ]
+            matrices = [run_goalbank_sequence(specs, adapter, gb, cfg, split=split, episodes=episodes,
+                                              progress=progress, log=err_console.print)]
             if baseline:
                 from goalbank.baselines.full_finetune import run_finetune_sequence
 
-                matrices.append(
-                    run_finetune_sequence(
-                        specs,
-                        make(specs[0]),
-                        cfg,
-                        lr=finetune_lr,
-                        split=split,
-                        episodes=episodes,
-                        progress=progress,
-                    )
-                )
+                fresh = family.build_adapter(specs[0], options)  # fine-tuning overwrites its weights
+                matrices.append(run_finetune_sequence(specs, fresh, cfg, lr=finetune_lr, split=split,
+                                                      episodes=episodes, progress=progress))
         result = {
             "split": split,
             "episodes": episodes,
-            "tune": cfg.__dict__,
+            "tune": cfg.to_dict(),
             "finetune_lr": finetune_lr,
             "methods": [m.to_dict() for m in matrices],
         }
-        save_json(Path(out) / "cl.json", result)
+        write_json(Path(out) / "cl.json", result)
         png = plot_matrices(matrices, Path(out) / "cl.png")
         if json_out:
             return print_json({**result, "output": str(out), "plot": str(png) if png else None})
         for m in matrices:
-            table = Table(title=f"{m.method}: score on task (columns) after stage (rows), {split}, 95% CI")
-            table.add_column("after")
-            for t in m.tasks:
-                table.add_column(t)
-            for i, row in enumerate(m.scores):
-                table.add_row(m.tasks[i], *[f"{e.mean:.3f} [{e.lo:.3f}, {e.hi:.3f}]" for e in row])
-            console.print(table)
-            bwt = m.bwt()
-            fg = ", ".join(f"{t} {e.mean:+.3f} [{e.lo:+.3f}, {e.hi:+.3f}]" for t, e in m.forgetting().items())
-            console.print(f"forgetting: {fg or '-'}")
-            if bwt:
-                console.print(
-                    f"BWT {bwt.mean:+.3f} [{bwt.lo:+.3f}, {bwt.hi:+.3f}]   average final {m.average_final():.3f}"
-                )
+            print_matrix(m, split)
         console.print(f"wrote {Path(out) / 'cl.json'}" + (f" and {png}" if png else ""))
         return None
+
+
+def print_matrix(m: Any, split: str) -> None:
+    """One continual-learning matrix with its forgetting, BWT and final average."""
+    table = Table(title=f"{m.method}: score on task (columns) after stage (rows), {split}, 95% CI")
+    table.add_column("after")
+    for t in m.tasks:
+        table.add_column(t)
+    for i, row in enumerate(m.scores):
+        table.add_row(m.tasks[i], *[f"{e.mean:.3f} [{e.lo:.3f}, {e.hi:.3f}]" for e in row])
+    console.print(table)
+    bwt = m.bwt()
+    fg = ", ".join(f"{t} {e.mean:+.3f} [{e.lo:+.3f}, {e.hi:+.3f}]" for t, e in m.forgetting().items())
+    console.print(f"forgetting: {fg or '-'}")
+    if bwt:
+        console.print(f"BWT {bwt.mean:+.3f} [{bwt.lo:+.3f}, {bwt.hi:+.3f}]   average final {m.average_final():.3f}")

@@ -26,7 +26,7 @@ def main() -> None:
     os.environ["GOALBANK_HOME"] = str(root)
     bank = GoalBank(root)
     g = torch.Generator().manual_seed(0)
-    start = len(bank.versions("obsidian")) if (root / "tasks" / "obsidian").exists() else 0
+    start = len(bank.versions("obsidian"))  # re-running the demo adds to the same bank
     for i in range(3):
         bank.put(
             "obsidian",

@@ -134,17 +134,8 @@ def evaluate_all_tasks(
     from goalbank.evaluate import evaluate_goal
 
     return [
-        evaluate_goal(
-            adapter,
-            s,
-            goals[s.name],
-            split,
-            episodes,
-            envs=cfg.envs,
-            workers=cfg.workers,
-            progress=progress,
-            label=f"{s.name} {label}",
-        ).values
+        evaluate_goal(adapter, s, goals[s.name], split, episodes, envs=cfg.envs, workers=cfg.workers,
+                      pool=cfg.pool, progress=progress, label=f"{s.name} {label}").values
         for s in specs
     ]
 
@@ -159,23 +150,22 @@ def run_goalbank_sequence(
     episodes: int = 500,
     progress: Any = None,
     log: Callable[[str], None] | None = None,
-    adapter_options: dict[str, Any] | None = None,
+    runs_root_dir: Any = None,
 ) -> CLMatrix:
     """Tune each task's goal in turn (PGT, frozen policy); after each stage re-evaluate all tasks."""
-    from goalbank.pgt import tune
+    from goalbank.algorithm import tune
 
     goals: dict[str, torch.Tensor] = {s.name: adapter.initial_goal(s.prompt) for s in specs}
     rows: list[list[np.ndarray]] = []
     notes: list[str] = []
     for spec in specs:
-        report = tune(spec, adapter, bank, cfg, progress=progress, log=log, adapter_options=adapter_options)
+        report = tune(spec, adapter, bank, cfg, progress=progress, log=log, runs_root_dir=runs_root_dir)
         notes += [f"{spec.name}: {n}" for n in report.notes]
         accepted = [it["version"] for it in report.iterations if it.get("version") is not None]
         if accepted:
             goals[spec.name] = bank.get(f"{spec.name}:v{accepted[-1]}").goal  # read back from the bank
         # re-evaluated, never copied: this is the proof of no forgetting
-        row = evaluate_all_tasks(adapter, specs, goals, cfg, split, episodes, progress, "goal")
-        rows.append(row)
+        rows.append(evaluate_all_tasks(adapter, specs, goals, cfg, split, episodes, progress, "goal"))
     return CLMatrix(
         method="goalbank (PGT, frozen policy)", tasks=[s.name for s in specs], values=rows, notes=notes
     )

@@ -23,10 +23,12 @@ import numpy as np
 import torch
 from rich.progress import Progress
 
+from goalbank.envs import env_factory
 from goalbank.errors import GoalbankError, IncompatibleGoalError
+from goalbank.pools import make_pool
 from goalbank.progress import bar
 from goalbank.protocol import PolicyAdapter
-from goalbank.rollout import Outcome, collect, make_pool
+from goalbank.rollout import Outcome, collect
 from goalbank.stats import Estimate, mean_ci, paired_diff_ci, paired_test, relative_improvement
 from goalbank.tasks import TaskSpec, spec_from_dict
 
@@ -91,14 +93,6 @@ def outcome_values(spec: TaskSpec, outcomes: list[Outcome]) -> np.ndarray:
     return np.array([o.ret for o in outcomes])
 
 
-def env_factory(spec: TaskSpec, split: str, adapter: PolicyAdapter | None = None) -> Any:
-    """The split's options over the task's, then what the policy itself needs (its frame size)."""
-    from goalbank.registry import get_family
-
-    options = {**spec.env, **spec.split(split).options, **(adapter.env_options() if adapter else {})}
-    return get_family(spec.family).load("env")(spec, options)
-
-
 def evaluate_goal(
     adapter: PolicyAdapter,
     spec: TaskSpec,
@@ -108,16 +102,18 @@ def evaluate_goal(
     *,
     envs: int = 32,
     workers: int = 0,
+    pool: str = "process",
     progress: Progress | None = None,
     label: str = "",
 ) -> SplitResult:
+    """The goal on the first `episodes` seeds of `split` (salt "eval": paired across goals)."""
     seeds = spec.split(split).seeds.seeds(episodes)
-    pool = make_pool(env_factory(spec, split, adapter), min(envs, len(seeds)), workers)
+    env_pool = make_pool(env_factory(spec, split, adapter), min(envs, len(seeds)), workers, pool)
     try:
         with bar(progress, f"eval {label or spec.name} [{split}]", len(seeds)) as advance:
             _, outcomes = collect(
                 adapter,
-                pool,
+                env_pool,
                 goal,
                 seeds,
                 max_steps=spec.max_steps,
@@ -128,7 +124,7 @@ def evaluate_goal(
                 progress=advance,
             )
     finally:
-        pool.close()
+        env_pool.close()
     values = outcome_values(spec, outcomes)
     return SplitResult(
         split=split,
@@ -244,7 +240,7 @@ def _adapter_for(
     if key not in cache:
         family = get_family(meta.adapter)
         family.check_ready(spec)  # a missing simulator fails before weights load or rollouts
-        cache[key] = family.load("adapter")(spec, **merged)
+        cache[key] = family.build_adapter(spec, merged)
     return cache[key]
 
 
@@ -268,6 +264,56 @@ def default_ref(bank: Any, task: str, alias: str | None) -> str:
     return f"{task}@{alias}"
 
 
+@dataclass
+class EvalRun:
+    """How evaluation episodes run: the episode count (None: as recorded) and the env pool."""
+
+    episodes: int | None = None
+    envs: int = 64
+    workers: int = 0
+    pool: str = "process"
+    progress: Progress | None = None
+
+    def run(self, adapter: PolicyAdapter, spec: TaskSpec, goal: torch.Tensor, split: str, n: int,
+            label: str) -> SplitResult:
+        return evaluate_goal(adapter, spec, goal, split, n, envs=self.envs, workers=self.workers,
+                             pool=self.pool, progress=self.progress, label=label)
+
+
+def checked_adapter(bank_record: Any, spec: TaskSpec, options: dict[str, Any],
+                    cache: dict[str, PolicyAdapter], allow_mismatch: bool) -> PolicyAdapter:
+    """The adapter the goal was tuned with, rebuilt from its recorded options; refuses a
+    different policy unless `allow_mismatch`."""
+    from goalbank.deploy import check_goal_matches_policy
+
+    adapter = _adapter_for(bank_record.meta, spec, options, cache)
+    problems = check_goal_matches_policy(bank_record.meta, adapter)
+    if problems and not allow_mismatch:
+        raise IncompatibleGoalError(
+            f"{bank_record.ref}: " + "; ".join(problems),
+            hint="the base policy changed since this goal was tuned: restore it, re-tune "
+            "the goal, or pass --allow-mismatch to evaluate anyway",
+        )
+    return adapter
+
+
+def evaluate_split(run: EvalRun, adapter: PolicyAdapter, spec: TaskSpec, record: Any, split: str,
+                   prompt_goal: torch.Tensor | None) -> SplitVerdict:
+    """One split: replay the recorded seeds, compare episode by episode, and the prompt beside it."""
+    rec = record.meta.metrics.get(split)
+    n = int(rec["n"]) if rec and "n" in rec and run.episodes is None else (run.episodes or 500)
+    r = run.run(adapter, spec, record.goal.to(adapter.goal_dtype), split, n, record.ref)
+    if rec and rec.get("seed_set") not in (None, r.seed_set):
+        rec = {k: v for k, v in rec.items() if k != "episodes"}  # other seeds: no pairing possible
+    v = SplitVerdict(split=split, estimate=r.estimate, recorded=rec, **compare(r.values, r.estimate, rec))
+    if prompt_goal is not None:
+        b = run.run(adapter, spec, prompt_goal, split, n, "prompt")
+        v.baseline = b.estimate
+        v.baseline_diff = paired_diff_ci(r.values, b.values)
+        v.relative_improvement = relative_improvement(b.estimate.mean, r.estimate.mean)
+    return v
+
+
 def evaluate_task(
     bank: Any,
     task: str,
@@ -279,61 +325,23 @@ def evaluate_task(
     adapter_options: dict[str, Any] | None = None,
     envs: int = 64,
     workers: int = 0,
+    pool: str = "process",
     progress: Progress | None = None,
     adapters: dict[str, PolicyAdapter] | None = None,
 ) -> TaskEval:
     """Check, then evaluate one task's deployed goal on every split it records."""
-    from goalbank.deploy import check_goal_matches_policy
-    from goalbank.errors import GoalbankError as _E
-
     ref = default_ref(bank, task, alias)
-    cache = adapters if adapters is not None else {}
+    run = EvalRun(episodes, envs, workers, pool, progress)
     try:
         record = bank.get(ref)  # integrity: checksums of tensors and metadata, shapes, finiteness
-        meta = record.meta
-        spec = recorded_spec(meta)
-        adapter = _adapter_for(meta, spec, adapter_options or {}, cache)
-        problems = check_goal_matches_policy(meta, adapter)
-        if problems and not allow_mismatch:
-            raise IncompatibleGoalError(
-                f"{record.ref}: " + "; ".join(problems),
-                hint="the base policy changed since this goal was tuned: restore it, re-tune "
-                "the goal, or pass --allow-mismatch to evaluate anyway",
-            )
+        spec = recorded_spec(record.meta)
+        cache = adapters if adapters is not None else {}
+        adapter = checked_adapter(record, spec, adapter_options or {}, cache, allow_mismatch)
+        prompt_goal = _prompt_goal(bank, task, adapter, spec) if baseline else None
         result = TaskEval(task=task, ref=record.ref, status="ok", adapter=adapter.name)
-        prompt_goal = None
-        if baseline:
-            prompt_goal = _prompt_goal(bank, task, adapter, spec)
-        goal = record.goal.to(adapter.goal_dtype)
-        for split in spec.eval:
-            rec = meta.metrics.get(split)
-            n = int(rec["n"]) if rec and "n" in rec and episodes is None else (episodes or 500)
-            r = evaluate_goal(
-                adapter, spec, goal, split, n, envs=envs, workers=workers, progress=progress, label=record.ref
-            )
-            if rec and rec.get("seed_set") not in (None, r.seed_set):
-                rec = {k: v for k, v in rec.items() if k != "episodes"}  # other seeds: no pairing possible
-            v = SplitVerdict(
-                split=split, estimate=r.estimate, recorded=rec, **compare(r.values, r.estimate, rec)
-            )
-            if prompt_goal is not None:
-                b = evaluate_goal(
-                    adapter,
-                    spec,
-                    prompt_goal,
-                    split,
-                    n,
-                    envs=envs,
-                    workers=workers,
-                    progress=progress,
-                    label="prompt",
-                )
-                v.baseline = b.estimate
-                v.baseline_diff = paired_diff_ci(r.values, b.values)
-                v.relative_improvement = relative_improvement(b.estimate.mean, r.estimate.mean)
-            result.splits.append(v)
+        result.splits = [evaluate_split(run, adapter, spec, record, s, prompt_goal) for s in spec.eval]
         return result
-    except _E as e:
+    except GoalbankError as e:
         return TaskEval(task=task, ref=ref, status="error", error=e.message, hint=e.hint)
 
 
@@ -350,7 +358,7 @@ def evaluate_bank(bank: Any, tasks: list[str] | None = None, **kw: Any) -> list[
     names = bank.tasks() if tasks is None else tasks
     if not names:
         raise GoalbankError(
-            f"bank {bank.root} has no tasks to evaluate", hint="tune one first: goalbank tune TASK"
+            f"bank {bank.location} has no tasks to evaluate", hint="tune one first: goalbank tune TASK"
         )
     adapters: dict[str, PolicyAdapter] = {}
     return [evaluate_task(bank, t, adapters=adapters, **kw) for t in names]

@@ -18,22 +18,34 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from goalbank.bank.store import GoalBank
+from goalbank.algorithm import start_goal
+from goalbank.config import TuneConfig
 from goalbank.errors import NoPreferenceSignalError
-from goalbank.evaluate import env_factory
-from goalbank.pairs import load_labelled_pairs
-from goalbank.progress import bar
 from goalbank.protocol import PolicyAdapter, Trajectory
-from goalbank.records import RolloutSet, goal_sha256
-from goalbank.rollout import collect, make_pool
+from goalbank.records import goal_sha256
+from goalbank.run_folder import RunFolder, runs_root
+from goalbank.stages import (
+    Collected,
+    LabelledPairs,
+    TuningContext,
+    ValidationScores,
+    collect_stage,
+    goal_label,
+    open_rollout_set,
+    optimise_stage,
+    pair_stage,
+    select_and_gate,
+    store_stage,
+)
 from goalbank.tasks import TaskSpec
-from goalbank.tuner import TuneConfig, config_digest, optimize_goal, save_json
+from goalbank.trainables import GoalTrainable
 
 
 def _write_video(path: Path, frames: np.ndarray, fps: int = 20) -> bool:
@@ -76,96 +88,63 @@ def _label_sheet(run_dir: Path, trajs: list[Trajectory]) -> Path:
     return sheet
 
 
+def collect_for_labelling(ctx: TuningContext, run: RunFolder, g_ref: torch.Tensor, label: str) -> Collected:
+    """The round's rollouts (resumable: episodes already on disk are not collected again)."""
+    salt = f"labelled-{ctx.cfg.seed}"
+    out = open_rollout_set(ctx, run.path / "rollouts", g_ref, label, salt)
+    seeds = ctx.spec.rollout_seeds.seeds(ctx.cfg.rollouts)
+    return collect_stage(ctx, g_ref, seeds, label=label, salt=salt, out=out)
+
+
 def tune_from_labels(
     spec: TaskSpec,
     adapter: PolicyAdapter,
-    bank: GoalBank,
+    bank: Any,
     cfg: TuneConfig,
     *,
     labels: str | Path | None,
     start: str | None = None,
-    adapter_options: dict[str, Any] | None = None,
     run_dir: Path | None = None,
+    runs_root_dir: Path | None = None,
     progress: Any = None,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
-    """One labelled PGT round (see the module docstring); returns what was stored."""
-    from goalbank.pgt import start_goal
+    """One labelled PGT round (see the module docstring); returns what was stored.
 
+    The same stages as reward-ranked PGT, given labelled pairs instead of a ranking. With no
+    reward there are no validation rollouts, so the held-out labelled pairs pick the goal."""
+    ctx = TuningContext(spec, adapter, cfg, progress, log)
     g_ref, parent = start_goal(spec, adapter, bank, start)
-    ref_label = f"{spec.name}:v{parent}" if parent is not None else f"prompt ({goal_sha256(g_ref)[:12]})"
-    key = config_digest(
-        {"spec": spec.to_dict(), "fp": adapter.fingerprint, "g": goal_sha256(g_ref), "n": cfg.rollouts}
-    )
-    if run_dir is None:
-        bank.init()
-        run_dir = bank.root / "runs" / spec.name / f"labelled-{key}-seed{cfg.seed}"
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    rollouts = RolloutSet(run_dir / "rollouts")
-    salt = f"labelled-{cfg.seed}"
-    rollouts.open(
-        {
-            "task": spec.name,
-            "split": "train",
-            "adapter": adapter.name,
-            "policy_fingerprint": adapter.fingerprint,
-            "adapter_config": adapter.config(),
-            "goal_ref": ref_label,
-            "max_steps": spec.max_steps,
-            "sample_salt": salt,
-        },
-        g_ref,
-    )
-    seeds = spec.rollout_seeds.seeds(cfg.rollouts)
-    pool = make_pool(env_factory(spec, "train", adapter), min(cfg.envs, len(seeds)), cfg.workers)
-    try:  # resumes: episodes already on disk are not collected again
-        with bar(progress, f"rollouts for labelling ({spec.name})", len(seeds)) as advance:
-            trajs, _ = collect(
-                adapter, pool, g_ref, seeds, max_steps=spec.max_steps, scenario="train",
-                goal_ref=ref_label, salt=salt, out=rollouts, progress=advance,
-            )  # fmt: skip
-    finally:
-        pool.close()
+    label = goal_label(spec.name, parent, g_ref)
+    inputs = {"spec": spec.to_dict(), "fp": adapter.fingerprint, "g": goal_sha256(g_ref), "n": cfg.rollouts}
+    root = runs_root(bank, runs_root_dir)
+    run = RunFolder(run_dir) if run_dir else RunFolder.for_inputs(root, spec.name, inputs, cfg.seed, kind="labelled")
+    collected = collect_for_labelling(ctx, run, g_ref, label)
     if labels is None:
-        sheet = _label_sheet(run_dir, trajs)
+        sheet = _label_sheet(run.path, collected.trajectories)
         raise NoPreferenceSignalError(
-            f"task {spec.name} is ranked by people: {len(trajs)} rollouts are ready to label in {run_dir}",
-            hint=f"watch {run_dir / 'videos'}, write one JSON line per comparison "
+            f"task {spec.name} is ranked by people: {len(collected.trajectories)} rollouts are ready to label in {run}",
+            hint=f"watch {run.path / 'videos'}, write one JSON line per comparison "
             f'({{"chosen": ID, "rejected": ID}}, ids in {sheet}), then rerun with --labels FILE',
         )
-    pairs = load_labelled_pairs(labels, [t.id for t in trajs])
-    opt = optimize_goal(adapter, trajs, pairs, g_ref, cfg, progress=progress)
-    if torch.equal(opt.goal, g_ref):
-        log(f"no optimised goal beat g_ref on held-out labelled pairs; nothing stored ({run_dir})")
-        return {"version": None, "run_dir": str(run_dir), "optimize": opt.summary(), "pairs": len(pairs)}
-    rec = bank.put(
-        spec.name,
-        opt.goal,
-        prompt=spec.prompt,
-        adapter=adapter.name,
-        policy_fingerprint=adapter.fingerprint,
-        metrics={},
-        parent=parent,
-        method=f"pgt-{cfg.loss}-labelled",
-        config={
-            "tune": cfg.__dict__,
-            "loss": cfg.loss_config().to_dict(),
-            "likelihood": adapter.likelihood,
-            "adapter_config": adapter.config(),
-            "task_spec": spec.to_dict(),
-            "adapter_options": adapter_options or {},
-        },
+    pairs = pair_stage(LabelledPairs(Path(labels)), collected, seed=cfg.seed)
+    trainable = GoalTrainable(adapter, g_ref, cfg)
+    opt = optimise_stage(ctx, trainable, collected, pairs)
+    # no reward, so no validation rollouts: the held-out labelled pairs pick the goal
+    by_pairs = replace(ctx, cfg=replace(cfg, checkpoint_select="heldout_loss", val_episodes=0))
+    verdict = select_and_gate(by_pairs, trainable, opt, ValidationScores(by_pairs), 1)
+    summary = {"run_dir": str(run), "optimize": opt.summary(), "pairs": len(pairs)}
+    if not verdict.accepted:
+        log(f"no optimised goal beat g_ref on held-out labelled pairs; nothing stored ({run})")
+        return {"version": None, **summary}
+    version = store_stage(
+        bank, ctx, verdict.candidate, method=f"pgt-{cfg.loss}-labelled", metrics={}, parent=parent,
         provenance={
-            "labels": str(Path(labels).resolve()),
-            "rollout_dir": str(rollouts.root),
-            "n_rollouts": len(trajs),
-            "pairs": len(pairs),
-            "pair_mode": pairs.mode,
-            "goal_ref": ref_label,
-            "optimize": opt.summary(),
+            "labels": str(Path(labels).resolve()), "rollout_dir": str(collected.rollouts.root),
+            "n_rollouts": len(collected.trajectories), "pairs": len(pairs), "pair_mode": pairs.mode,
+            "goal_ref": label, "optimize": opt.summary(),
         },
     )
-    out = {"version": rec.version, "run_dir": str(run_dir), "optimize": opt.summary(), "pairs": len(pairs)}
-    save_json(run_dir / "result.json", out)
+    out = {"version": version, **summary}
+    run.write("result.json", out)
     return out

@@ -8,28 +8,12 @@ h = (pc - rc) - (pr - rr) (eq. h_def); they differ only in the surrogate applied
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass
-from typing import Any, Literal
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from goalbank.config import IPO_TAU_PER_BETA, LOSS_NAMES, LossConfig, LossName, ipo_tau_from_beta
 from goalbank.errors import GoalbankError
-
-LossName = Literal["dpo", "ipo", "slic", "bc"]
-LOSS_NAMES: tuple[str, ...] = ("dpo", "ipo", "slic", "bc")
-
-#: tau = beta * IPO_TAU_PER_BETA puts IPO's minimiser h* = 1/(2 tau) at DPO's quadratic-approximation
-#: minimiser h* = 2/beta, and then beta^2/8 (h - 2/beta)^2 == beta/2 * ipo(h; beta/4)
-#: (paper, eq. dpo_ipo_scaling). It is the default so switching dpo -> ipo keeps the same target margin.
-IPO_TAU_PER_BETA = 0.25
-
-
-def ipo_tau_from_beta(beta: float) -> float:
-    """The IPO tau matching a DPO beta (tau = beta/4, paper eq. dpo_ipo_scaling)."""
-    return beta * IPO_TAU_PER_BETA
 
 
 def sequence_logps(step_logps: Tensor, mask: Tensor, normalize: bool) -> Tensor:
@@ -84,62 +68,6 @@ def slic_loss(pc: Tensor, pr: Tensor, ref_traj_logps: Tensor, delta: float, lam:
 def bc_loss(pc: Tensor) -> Tensor:
     """Scalar behaviour-cloning loss on winners only: the baseline PGT has to beat."""
     return (-pc).mean()
-
-
-def _is_finite_number(value: object) -> bool:
-    return not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
-
-
-def _check_positive(name: str, value: float, hint: str) -> None:
-    if not _is_finite_number(value) or value <= 0:
-        raise GoalbankError(f"loss {name} must be a positive finite number, got {value!r}", hint=hint)
-
-
-@dataclass(frozen=True)
-class LossConfig:
-    """Which preference loss to use and its hyperparameters (validated on construction).
-
-    `length_normalize` is consumed by the caller when it builds sequence log-probs with
-    `sequence_logps(..., normalize=cfg.length_normalize)`; the losses themselves never see steps.
-    """
-
-    name: LossName = "dpo"
-    beta: float = 0.6
-    ipo_tau: float | None = None
-    slic_delta: float = 1.0
-    slic_lambda: float = 0.1
-    length_normalize: bool = False
-
-    def __post_init__(self) -> None:
-        if self.name not in LOSS_NAMES:
-            raise GoalbankError(
-                f"unknown loss {self.name!r}",
-                hint=f"choose one of {', '.join(LOSS_NAMES)} (dpo is the paper's default)",
-            )
-        _check_positive("beta", self.beta, "beta scales the preference logit; the paper uses 0.6")
-        if self.ipo_tau is not None:
-            _check_positive("ipo_tau", self.ipo_tau, "leave ipo_tau unset to use beta/4 (DPO's margin)")
-        _check_positive("slic_delta", self.slic_delta, "slic_delta is the hinge margin; 1.0 is a usual start")
-        lam = self.slic_lambda
-        if not _is_finite_number(lam) or lam < 0:
-            raise GoalbankError(
-                f"loss slic_lambda must be a finite number >= 0, got {lam!r}",
-                hint="slic_lambda weighs the stay-close-to-reference term; 0 disables it, 0.1 is the default",
-            )
-        if not isinstance(self.length_normalize, bool):
-            raise GoalbankError(
-                f"length_normalize must be true or false, got {self.length_normalize!r}",
-                hint="set length_normalize to true to average log-probs per step instead of summing them",
-            )
-
-    @property
-    def tau(self) -> float:
-        """The IPO tau actually used: `ipo_tau`, or beta/4 when unset."""
-        return self.ipo_tau if self.ipo_tau is not None else ipo_tau_from_beta(self.beta)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain fields (ipo_tau stays None when unset), so `LossConfig(**d)` round-trips."""
-        return asdict(self)
 
 
 def _check_pair_tensors(**tensors: Tensor) -> int:
@@ -207,3 +135,18 @@ def preference_loss(
             "logps/rejected": float(pr.detach().mean()),
         }
     return loss, metrics
+
+
+__all__ = [
+    "IPO_TAU_PER_BETA",
+    "LOSS_NAMES",
+    "LossConfig",
+    "LossName",
+    "bc_loss",
+    "dpo_loss",
+    "ipo_loss",
+    "ipo_tau_from_beta",
+    "preference_loss",
+    "sequence_logps",
+    "slic_loss",
+]

@@ -152,8 +152,25 @@ class PolicyAdapter(ABC):
     name: ClassVar[str]
     likelihood: ClassVar[str] = "exact"
     tuning_defaults: ClassVar[dict[str, Any]] = {}
+    #: True for a feed-forward policy. A recurrent one must implement `reset_state`: a concrete
+    #: adapter that does neither is refused when its class is defined, so no adapter can leak
+    #: one episode's memory into the next by forgetting it.
+    stateless: ClassVar[bool] = False
 
     _fingerprint: str | None = None
+    #: The `-O key=value` options this adapter was built with (set by `Family.build_adapter`).
+    #: With the weights they define the policy, so tuning records them and evaluation rebuilds
+    #: the adapter from them.
+    build_options: dict[str, Any] = {}  # noqa: RUF012 (replaced per instance, never mutated)
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        concrete = "name" in cls.__dict__  # concrete adapters declare their registry name
+        if concrete and not cls.stateless and cls.reset_state is PolicyAdapter.reset_state:
+            raise TypeError(
+                f"adapter {cls.__name__} must implement reset_state (recurrent policy) or declare "
+                "`stateless = True` (feed-forward policy)"
+            )
 
     # --- identity -------------------------------------------------------------------------
     @property
@@ -171,6 +188,21 @@ class PolicyAdapter(ABC):
     def config(self) -> dict[str, Any]:
         """JSON-able configuration that, with the weights, determines behaviour."""
         return {}
+
+    def identity(self) -> dict[str, Any]:
+        """Everything that defines this policy, as recorded with every goal and rollout set:
+        the family name, the build options, the config, the likelihood and the fingerprint."""
+        return {
+            "adapter": self.name,
+            "adapter_options": dict(self.build_options),
+            "adapter_config": self.config(),
+            "likelihood": self.likelihood,
+            "policy_fingerprint": self.fingerprint,
+        }
+
+    def forget_fingerprint(self) -> None:
+        """Drop the cached fingerprint after the weights changed (fine-tuning baselines)."""
+        self._fingerprint = None
 
     @property
     def fingerprint(self) -> str:
@@ -219,7 +251,9 @@ class PolicyAdapter(ABC):
         env (sample), or None (deterministic, e.g. argmax)."""
 
     def reset_state(self, state: Any, index: int) -> Any:
-        """Reset the recurrent state of env slot `index` when it starts a new episode."""
+        """Reset the recurrent state of env slot `index` when it starts a new episode.
+
+        Only stateless adapters may keep this default (see `stateless`)."""
         return state
 
     @abstractmethod

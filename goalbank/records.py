@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -27,18 +26,10 @@ from safetensors.numpy import load as np_load
 from safetensors.numpy import save as np_save
 
 from goalbank.errors import CorruptFileError, GoalbankError
+from goalbank.fileio import atomic_write_bytes
 from goalbank.protocol import Trajectory
 
 FORMAT = "goalbank.rollouts/1"
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def goal_sha256(goal: Any) -> str:
@@ -139,8 +130,8 @@ class RolloutSet:
                 )
             return
         (self.root / "episodes").mkdir(parents=True, exist_ok=True)
-        _atomic_write(self.root / "goal.safetensors", st_save({"goal": goal.detach().cpu().contiguous()}))
-        _atomic_write(self.root / "manifest.json", json.dumps(manifest, indent=1, sort_keys=True).encode())
+        atomic_write_bytes(self.root / "goal.safetensors", st_save({"goal": goal.detach().cpu().contiguous()}))
+        atomic_write_bytes(self.root / "manifest.json", json.dumps(manifest, indent=1, sort_keys=True).encode())
 
     def done_seeds(self) -> set[int]:
         d = self.root / "episodes"
@@ -149,7 +140,7 @@ class RolloutSet:
         return {int(p.stem) for p in d.glob("*.safetensors") if p.stem.lstrip("-").isdigit()}
 
     def write(self, traj: Trajectory) -> None:
-        _atomic_write(self.root / "episodes" / f"{traj.seed}.safetensors", episode_to_bytes(traj))
+        atomic_write_bytes(self.root / "episodes" / f"{traj.seed}.safetensors", episode_to_bytes(traj))
 
     def load(self, seeds: list[int] | None = None) -> list[Trajectory]:
         seeds = sorted(self.done_seeds()) if seeds is None else seeds

@@ -27,7 +27,7 @@ sets. Example (the full reference is docs/tasks.md)::
     seeds = { start = 2000000, count = 1000 }
     options = { room_size = 12 }     # merged over [env]
 
-    [tuning]                         # optional per-task defaults (goalbank.tuner.TuneConfig)
+    [tuning]                         # optional per-task defaults (goalbank.config.TuneConfig)
     lr = 1e-3
 
 Shipped specs live in each family's `tasks/` folder; users add their own with `--tasks-dir`
@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from goalbank.bank.names import TASK_PATTERN
-from goalbank.errors import NotFoundError, TaskSpecError
+from goalbank.errors import GoalbankError, NotFoundError, TaskSpecError
 
 _TOP_KEYS = {
     "name",
@@ -232,9 +232,7 @@ class _Checker:
         return Split(where.split(".")[-1], SeedRange(start, count), options)
 
 
-def parse_task(text: str, path: Path) -> TaskSpec:
-    """Validate one spec; every error names the file, the field and the fix."""
-    c = _Checker(path)
+def _read_toml(text: str, path: Path, c: _Checker) -> dict[str, Any]:
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -242,55 +240,50 @@ def parse_task(text: str, path: Path) -> TaskSpec:
     unknown = set(d) - _TOP_KEYS
     if unknown:
         raise c.fail(
-            sorted(unknown)[0],
-            "is not a known field",
-            f"allowed top-level fields: {', '.join(sorted(_TOP_KEYS))}",
+            sorted(unknown)[0], "is not a known field", f"allowed top-level fields: {', '.join(sorted(_TOP_KEYS))}"
         )
+    return d
+
+
+def _task_name(d: dict[str, Any], path: Path, c: _Checker) -> str:
     name = c.get(d, "name", str, "", 'give the task a short name, e.g. name = "obsidian"')
     if not TASK_PATTERN.fullmatch(name) or ".." in name:
         raise c.fail(
             "name", f"{name!r} is not a valid task name", "use a-z, 0-9, '_', '.', '-' (e.g. pickup_red_ball)"
         )
     if path.suffix == ".toml" and path.stem != name:
-        raise c.fail(
-            "name", f"{name!r} differs from the file name {path.name!r}", f"rename the file to {name}.toml"
-        )
-    family = c.get(
-        d, "family", str, "", 'name the adapter family, e.g. family = "babyai" (see `goalbank adapters`)'
-    )
-    metric = c.get(d, "metric", str, "", 'metric = "success" or "return"')
-    if metric not in ("success", "return"):
-        raise c.fail("metric", f"must be 'success' or 'return', got {metric!r}", 'metric = "success"')
-    max_steps = c.get(d, "max_steps", int, "", "the episode step limit, e.g. max_steps = 64")
-    if max_steps <= 0:
-        raise c.fail("max_steps", f"must be positive, got {max_steps}", "e.g. max_steps = 64")
+        raise c.fail("name", f"{name!r} differs from the file name {path.name!r}", f"rename the file to {name}.toml")
+    return name
+
+
+def _prompt_record(d: dict[str, Any], path: Path, c: _Checker) -> tuple[dict[str, Any], str | None]:
+    """The prompt record and the canonical phrase.
+
+    A task may carry both an instruction (STEVE-1, VLAs) and a reference video (GROOT); each
+    adapter takes the kind it is conditioned on. A bare video file name is resolved by the
+    adapter (e.g. from a folder of reference videos the user downloaded)."""
     prompt = c.get(d, "prompt", dict, "", '[prompt] with text = "..." (or video = "path")')
-    # A task may carry both an instruction (STEVE-1, VLAs) and a reference video (GROOT); each
-    # adapter takes the kind it is conditioned on. A bare video file name is resolved by the
-    # adapter (e.g. from a folder of reference videos the user downloaded).
+    video_path = None
     if "video" in prompt:
         video = Path(c.get(prompt, "video", str, "prompt.", "a path to the reference video"))
         video_path = str(video if video.is_absolute() else path.parent / video)
     if "text" in prompt:
-        prompt_rec: dict[str, Any] = {
-            "kind": "text",
-            "text": c.get(prompt, "text", str, "prompt.", "a string"),
-        }
-        if "video" in prompt:
-            prompt_rec["video"] = video_path
-    elif "video" in prompt:
-        prompt_rec = {"kind": "video", "path": video_path, "video": video_path}
+        rec: dict[str, Any] = {"kind": "text", "text": c.get(prompt, "text", str, "prompt.", "a string")}
+        if video_path is not None:
+            rec["video"] = video_path
+    elif video_path is not None:
+        rec = {"kind": "video", "path": video_path, "video": video_path}
     else:
         raise c.fail("prompt", "needs `text` or `video`", 'e.g. text = "collect the blue cube"')
-    unknown_prompt = set(prompt) - {"text", "video", "canonical"}
-    if unknown_prompt:
-        raise c.fail(
-            f"prompt.{sorted(unknown_prompt)[0]}", "is not a known field", "allowed: text, video, canonical"
-        )
-    canonical = c.get(
-        prompt, "canonical", str, "prompt.", "the training-grammar phrase, if known", default=None
-    )
-    env = c.get(d, "env", dict, "", "a table of environment options", default={})
+    unknown = set(prompt) - {"text", "video", "canonical"}
+    if unknown:
+        raise c.fail(f"prompt.{sorted(unknown)[0]}", "is not a known field", "allowed: text, video, canonical")
+    canonical = c.get(prompt, "canonical", str, "prompt.", "the training-grammar phrase, if known", default=None)
+    return rec, canonical
+
+
+def _seed_splits(d: dict[str, Any], c: _Checker) -> tuple[Split, dict[str, Split]]:
+    """The training split and the held-out splits, with pairwise-disjoint seed ranges."""
     train = c.split(d.get("train"), "train")
     ev = c.get(d, "eval", dict, "", "[eval.id] and [eval.ood] tables with seeds")
     if "id" not in ev:
@@ -300,66 +293,90 @@ def parse_task(text: str, path: Path) -> TaskSpec:
     for i, (na, a) in enumerate(named):
         for nb, b in named[i + 1 :]:
             if a.overlaps(b):
-                raise c.fail(
-                    f"{nb}.seeds",
-                    f"overlaps the seeds of {na}",
-                    "evaluation seeds must be disjoint from training seeds and from each other",
-                )
-    tuning = c.get(d, "tuning", dict, "", "a table of tuner defaults", default={})
-    from goalbank.tuner import TuneConfig
+                raise c.fail(f"{nb}.seeds", f"overlaps the seeds of {na}",
+                             "evaluation seeds must be disjoint from training seeds and from each other")
+    return train, splits
 
-    bad = set(tuning) - TuneConfig.field_names()
+
+def _tuning_table(d: dict[str, Any], c: _Checker) -> dict[str, Any]:
+    from goalbank.config import RENAMED_OPTIONS, TuneConfig
+
+    tuning = c.get(d, "tuning", dict, "", "a table of tuner defaults", default={})
+    bad = sorted(set(tuning) - TuneConfig.field_names())
     if bad:
-        raise c.fail(
-            f"tuning.{sorted(bad)[0]}",
-            "is not a tuner option",
-            f"allowed: {', '.join(sorted(TuneConfig.field_names()))}",
-        )
-    needs = tuple(c.get(d, "needs", list, "", "a list of strings", default=[]))
+        renamed = RENAMED_OPTIONS.get(bad[0])
+        if renamed:
+            raise c.fail(f"tuning.{bad[0]}", f"was renamed to `{renamed}`", f"write {renamed} = ... instead")
+        raise c.fail(f"tuning.{bad[0]}", "is not a tuner option",
+                     f"allowed: {', '.join(sorted(TuneConfig.field_names()))}")
+    return tuning
+
+
+def parse_task(text: str, path: Path) -> TaskSpec:
+    """Validate one spec; every error names the file, the field and the fix."""
+    c = _Checker(path)
+    d = _read_toml(text, path, c)
+    name = _task_name(d, path, c)
+    family = c.get(d, "family", str, "", 'name the adapter family, e.g. family = "babyai" (see `goalbank adapters`)')
+    metric = c.get(d, "metric", str, "", 'metric = "success" or "return"')
+    if metric not in ("success", "return"):
+        raise c.fail("metric", f"must be 'success' or 'return', got {metric!r}", 'metric = "success"')
+    max_steps = c.get(d, "max_steps", int, "", "the episode step limit, e.g. max_steps = 64")
+    if max_steps <= 0:
+        raise c.fail("max_steps", f"must be positive, got {max_steps}", "e.g. max_steps = 64")
+    prompt, canonical = _prompt_record(d, path, c)
+    train, splits = _seed_splits(d, c)
     ranking = c.get(d, "ranking", str, "", 'ranking = "reward" (default) or "human"', default="reward")
     if ranking not in RANKINGS:
-        raise c.fail(
-            "ranking", f"must be one of {', '.join(RANKINGS)}, got {ranking!r}", 'ranking = "reward"'
-        )
+        raise c.fail("ranking", f"must be one of {', '.join(RANKINGS)}, got {ranking!r}", 'ranking = "reward"')
     return TaskSpec(
         name=name,
         family=family,
         description=c.get(d, "description", str, "", "one line", default=""),
         metric=metric,
         max_steps=max_steps,
-        prompt=prompt_rec,
+        prompt=prompt,
         canonical_prompt=canonical,
-        env=env,
+        env=c.get(d, "env", dict, "", "a table of environment options", default={}),
         train=train,
         eval=splits,
-        tuning=tuning,
-        needs=needs,
+        tuning=_tuning_table(d, c),
+        needs=tuple(c.get(d, "needs", list, "", "a list of strings", default=[])),
         source=c.get(d, "source", str, "", "where it came from", default=""),
         path=str(path),
         ranking=ranking,
     )
 
 
-def _check_with_family(spec: TaskSpec) -> TaskSpec:
+def _family_of(spec: TaskSpec) -> Any:
     from goalbank.registry import get_family
 
     try:
-        family = get_family(spec.family)
-    except NotFoundError as e:
+        return get_family(spec.family)
+    except GoalbankError as e:  # unknown, or a plug-in that failed to load
         raise TaskSpecError(f"{spec.path}: field `family`: {e.message}", hint=e.hint) from None
-    check = family.load("validate_env")
-    if check is not None:
-        for where, options in [
-            ("env", spec.env),
-            ("train.options", spec.train.options),
-            *((f"eval.{k}.options", s.options) for k, s in spec.eval.items()),
-        ]:
-            problems = check({**spec.env, **options} if where != "env" else options)
-            if problems:
-                raise TaskSpecError(
-                    f"{spec.path}: field `{where}`: {problems[0]}",
-                    hint="see the family's task docs for its environment options",
-                )
+
+
+def check_with_family(spec: TaskSpec) -> TaskSpec:
+    """Check the environment options with the family's `validate_env` (torch- and
+    simulator-free by contract, so reading a spec stays cheap).
+
+    Every split runs with [env] merged under its own options, so those merged tables are what
+    is checked; a problem the [env] table has on its own is reported at `env`, the rest at the
+    split's options (an [env] value every split overrides is never used, so never wrong)."""
+    check = _family_of(spec).load("validate_env")
+    if check is None:
+        return spec
+    own_problems = set(check(spec.env))
+    splits = [("train", spec.train), *((f"eval.{k}", s) for k, s in spec.eval.items())]
+    for where, split in splits:
+        problems = check({**spec.env, **split.options})
+        if problems:
+            field_name = "env" if problems[0] in own_problems else f"{where}.options"
+            raise TaskSpecError(
+                f"{spec.path}: field `{field_name}`: {problems[0]}",
+                hint="see the family's task docs for its environment options",
+            )
     return spec
 
 
@@ -381,23 +398,31 @@ def with_family(spec: TaskSpec, family: str | None) -> TaskSpec:
     return replace(spec, family=family)
 
 
-def load_task_file(path: str | os.PathLike[str]) -> TaskSpec:
+def read_task_file(path: str | os.PathLike[str]) -> TaskSpec:
+    """A spec as written, validated on its own; its family has not checked its options yet
+    (for listings that must show a task even when its family's plug-in is broken)."""
     p = Path(path)
     try:
         text = p.read_text()
     except OSError as e:
         raise TaskSpecError(f"{p}: cannot read task spec ({e.strerror})", hint="check the path") from e
-    return _check_with_family(parse_task(text, p))
+    return parse_task(text, p)
+
+
+def load_task_file(path: str | os.PathLike[str]) -> TaskSpec:
+    """A spec, fully validated: on its own, then its environment options by its family."""
+    return check_with_family(read_task_file(path))
 
 
 def task_dirs(extra: list[str | os.PathLike[str]] | None = None) -> list[Path]:
-    """User folders first (they override), then every family's shipped tasks."""
+    """User folders first (they override), then every family's shipped tasks (each folder once:
+    families that share an environment share its specs)."""
     from goalbank.registry import families
 
     dirs = [Path(x) for x in (extra or [])]
     dirs += [Path(x) for x in os.environ.get("GOALBANK_TASKS", "").split(os.pathsep) if x]
     dirs += [d for f in families().values() if (d := f.tasks_dir()) is not None]
-    return dirs
+    return list(dict.fromkeys(dirs))
 
 
 def available_tasks(extra: list[str | os.PathLike[str]] | None = None) -> dict[str, Path]:

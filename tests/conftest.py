@@ -48,3 +48,64 @@ def run_cli(*args: str, bank: Path | None = None, env: dict | None = None) -> su
     return subprocess.run(
         [sys.executable, "-m", "goalbank.cli.app", *args], capture_output=True, text=True, env=e, timeout=300
     )
+
+
+# ---------------------------------------------------------------- one bank suite, every backend
+# The bank's tests are contract tests: through `backend_bank` / `make_backend_bank` they run
+# once per storage backend, so anything GoalBank does behind the `Storage` seam's back fails
+# on the memory backend. Tests that need real files or real processes stay local-only.
+BACKENDS = ("local", "memory")
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request: pytest.FixtureRequest) -> str:
+    return request.param
+
+
+@pytest.fixture
+def make_backend_bank(backend: str, tmp_path: Path):
+    """`make_backend_bank("src")`: a fresh, named bank on this test's backend."""
+    from goalbank.bank.storage import MemoryStorage
+
+    def make(name: str = "bank", **kw) -> GoalBank:
+        if backend == "memory":
+            return GoalBank(storage=MemoryStorage(name), **kw)
+        return GoalBank(tmp_path / name, **kw)
+
+    return make
+
+
+@pytest.fixture
+def backend_bank(make_backend_bank) -> GoalBank:
+    return make_backend_bank("bank", lock_timeout=5)
+
+
+def is_memory(bank: GoalBank) -> bool:
+    from goalbank.bank.storage import MemoryStorage
+
+    return isinstance(bank.storage, MemoryStorage)
+
+
+def bank_snapshot(bank: GoalBank) -> dict[str, str]:
+    """`bank_state` through whichever backend holds the bank: proves 'nothing changed'."""
+    if is_memory(bank):
+        return {k: hashlib.sha256(v).hexdigest() for k, v in bank.storage.snapshot().items()}
+    return bank_state(bank.root)
+
+
+def rewrite_object(bank: GoalBank, key: str, edit) -> None:
+    """Damage an object behind the bank's back: in place on disk, like a flipped bit or a
+    hand edit; overwritten in memory. `edit` maps the old bytes to the new."""
+    if is_memory(bank):
+        bank.storage.replace(key, edit(bank.storage.read(key)))
+    else:
+        p = Path(bank.storage.describe(key))
+        p.write_bytes(edit(p.read_bytes()))
+
+
+def delete_object(bank: GoalBank, key: str) -> None:
+    """Lose an object behind the bank's back (the bank itself never deletes)."""
+    if is_memory(bank):
+        bank.storage.delete(key)
+    else:
+        Path(bank.storage.describe(key)).unlink()

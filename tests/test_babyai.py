@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -12,14 +13,16 @@ import torch
 from goalbank.adapters.babyai.adapter import WEIGHTS, BabyAIAdapter, read_card
 from goalbank.adapters.babyai.env import TargetLevel, env_factory
 
+from goalbank.algorithm import tune
 from goalbank.bank.store import GoalBank
+from goalbank.config import TuneConfig
 from goalbank.evaluate import evaluate_goal
+from goalbank.optimize import optimize_goal
 from goalbank.pairs import select_success
-from goalbank.pgt import tune
+from goalbank.pools import SerialEnvPool
 from goalbank.protocol import TrajectoryBatch
-from goalbank.rollout import SerialEnvPool, collect
+from goalbank.rollout import collect
 from goalbank.tasks import available_tasks, load_task
-from goalbank.tuner import TuneConfig, optimize_goal
 
 ROOT = Path(__file__).resolve().parents[1]
 BABYAI_TASKS = [n for n, p in available_tasks().items() if "babyai" in str(p)]
@@ -145,7 +148,16 @@ def test_tuning_gives_gradients_to_the_goal_only(adapter: BabyAIAdapter, rollout
     pairs = select_success([t.success for t in trajs], 20, seed=0)
     cfg = TuneConfig.resolve(adapter, overrides={"epochs": 5})
     res = optimize_goal(adapter, trajs, pairs, goal, cfg)
-    assert not torch.equal(res.goal, goal) or res.best_epoch == 0
+    # the goal's gradient reached it and pointed downhill: every step lowered the training loss
+    # and moved the goal further from the prompt's
+    losses = [row["loss"] for row in res.history]
+    cos = [row["goal/cos_ref"] for row in res.history]
+    assert len(losses) == cfg.epochs + 1 and res.stop_reason == "max_epochs"
+    assert all(b < a for a, b in pairwise(losses)) and losses[-1] < losses[0] - 0.05
+    assert abs(cos[0] - 1) < 1e-9 and all(b < a for a, b in pairwise(cos))
+    assert not torch.equal(res.checkpoints[cfg.epochs], goal)
+    # what comes back is the snapshot of the epoch chosen on held-out pairs
+    assert torch.equal(res.goal, res.checkpoints[res.best_epoch])
     assert all(not p.requires_grad and p.grad is None for p in adapter.policy.parameters())
     assert BabyAIAdapter().fingerprint == adapter.fingerprint  # the weights were not touched
 

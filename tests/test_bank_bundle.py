@@ -1,4 +1,8 @@
-"""Export/import bundles: byte-exact, checked before any write, never overwriting."""
+"""Export/import bundles: byte-exact, checked before any write, never overwriting.
+
+Contract tests: each runs once per storage backend (`make_backend_bank`); the bundle file
+itself is always a local file. The last test moves tasks between two different backends.
+"""
 
 from __future__ import annotations
 
@@ -10,13 +14,13 @@ import pytest
 import torch
 
 from goalbank.bank.bundle import export_bundle, import_bundle
+from goalbank.bank.storage import MemoryStorage
 from goalbank.bank.store import GoalBank
 from goalbank.errors import ConflictError, CorruptFileError, IncompatibleGoalError
-from tests.conftest import bank_state, put_goal
+from tests.conftest import bank_snapshot, put_goal, rewrite_object
 
 
-def _two_task_bank(root: Path) -> GoalBank:
-    b = GoalBank(root)
+def _two_task_bank(b: GoalBank) -> GoalBank:
     for i in range(3):
         put_goal(b, task="obsidian", seed=i)
     put_goal(b, task="wood", seed=9)
@@ -24,36 +28,37 @@ def _two_task_bank(root: Path) -> GoalBank:
     return b
 
 
-def test_roundtrip_is_byte_exact_and_idempotent(tmp_path: Path) -> None:
-    src = _two_task_bank(tmp_path / "src")
+def test_roundtrip_is_byte_exact_and_idempotent(tmp_path: Path, make_backend_bank) -> None:
+    src = _two_task_bank(make_backend_bank("src"))
     manifest = export_bundle(src, ["obsidian", "wood"], tmp_path / "b.goalbank")
     assert len(manifest["entries"]) == 4 and manifest["aliases"]["obsidian"] == {"prod": 2}
-    dst = GoalBank(tmp_path / "dst")
+    assert manifest["source"] == src.location
+    dst = make_backend_bank("dst")
     result = import_bundle(dst, tmp_path / "b.goalbank")
     assert sorted(result.imported) == ["obsidian:v1", "obsidian:v2", "obsidian:v3", "wood:v1"]
     for rel in ("tasks/obsidian/v2.safetensors", "tasks/wood/v1.safetensors"):
-        assert (src.root / rel).read_bytes() == (dst.root / rel).read_bytes()
+        assert src.storage.read(rel) == dst.storage.read(rel)
     assert dst.verify().ok
     again = import_bundle(dst, tmp_path / "b.goalbank")
     assert again.imported == [] and len(again.skipped_identical) == 4
 
 
-def test_import_never_overwrites_a_different_version(tmp_path: Path) -> None:
-    src = _two_task_bank(tmp_path / "src")
+def test_import_never_overwrites_a_different_version(tmp_path: Path, make_backend_bank) -> None:
+    src = _two_task_bank(make_backend_bank("src"))
     export_bundle(src, ["obsidian"], tmp_path / "b.goalbank")
-    dst = GoalBank(tmp_path / "dst")
+    dst = make_backend_bank("dst")
     put_goal(dst, task="obsidian", seed=42)  # a *different* obsidian:v1
-    before = bank_state(dst.root)
+    before = bank_snapshot(dst)
     with pytest.raises(ConflictError, match="already has different versions at obsidian:v1"):
         import_bundle(dst, tmp_path / "b.goalbank")
-    assert bank_state(dst.root) == before
+    assert bank_snapshot(dst) == before
 
 
-def test_import_checks_shape_against_the_bank(tmp_path: Path) -> None:
+def test_import_checks_shape_against_the_bank(tmp_path: Path, make_backend_bank) -> None:
     import hashlib
     import json
 
-    src = GoalBank(tmp_path / "src")
+    src = make_backend_bank("src")
     for i in range(2):
         put_goal(src, task="obsidian", dim=1024, seed=i)
     full = tmp_path / "full.goalbank"
@@ -71,13 +76,13 @@ def test_import_checks_shape_against_the_bank(tmp_path: Path) -> None:
             info = tarfile.TarInfo(name)
             info.size = len(data)
             tout.addfile(info, io.BytesIO(data))
-    dst = GoalBank(tmp_path / "dst")
+    dst = make_backend_bank("dst")
     put_goal(dst, task="obsidian", dim=512)
-    before = bank_state(dst.root)
+    before = bank_snapshot(dst)
     with pytest.raises(IncompatibleGoalError, match="disagrees with the bank's obsidian"):
         import_bundle(dst, only_v2)
-    assert bank_state(dst.root) == before
-    assert import_bundle(GoalBank(tmp_path / "fresh"), only_v2).imported == ["obsidian:v2"]
+    assert bank_snapshot(dst) == before
+    assert import_bundle(make_backend_bank("fresh"), only_v2).imported == ["obsidian:v2"]
 
 
 def _rewrite_member(bundle: Path, out: Path, edit) -> None:
@@ -89,13 +94,13 @@ def _rewrite_member(bundle: Path, out: Path, edit) -> None:
             tout.addfile(info, io.BytesIO(data))
 
 
-def test_damaged_bundles_are_refused_and_nothing_changes(tmp_path: Path) -> None:
-    src = _two_task_bank(tmp_path / "src")
+def test_damaged_bundles_are_refused_and_nothing_changes(tmp_path: Path, make_backend_bank) -> None:
+    src = _two_task_bank(make_backend_bank("src"))
     good = tmp_path / "b.goalbank"
     export_bundle(src, ["obsidian", "wood"], good)
-    dst = GoalBank(tmp_path / "dst")
+    dst = make_backend_bank("dst")
     put_goal(dst, task="dirt")
-    before = bank_state(dst.root)
+    before = bank_snapshot(dst)
 
     def flip(name: str, data: bytes) -> bytes:
         if name == "tasks/wood/v1.safetensors":
@@ -116,18 +121,38 @@ def test_damaged_bundles_are_refused_and_nothing_changes(tmp_path: Path) -> None
     for name, msg in cases.items():
         with pytest.raises(CorruptFileError, match=msg):
             import_bundle(dst, tmp_path / name)
-        assert bank_state(dst.root) == before, name
+        assert bank_snapshot(dst) == before, name
     # nothing was imported, even the undamaged tasks of a damaged bundle
     assert dst.tasks() == ["dirt"]
 
 
-def test_export_refuses_damaged_source(tmp_path: Path) -> None:
-    src = _two_task_bank(tmp_path / "src")
-    p = src.root / "tasks" / "wood" / "v1.safetensors"
-    b = bytearray(p.read_bytes())
-    b[-1] ^= 1
-    p.write_bytes(bytes(b))
-    with pytest.raises(CorruptFileError):
+def test_export_refuses_damaged_source(tmp_path: Path, make_backend_bank) -> None:
+    src = _two_task_bank(make_backend_bank("src"))
+    pristine = src.get("obsidian:v1").goal
+
+    def flip_last(data: bytes) -> bytes:
+        b = bytearray(data)
+        b[-1] ^= 1
+        return bytes(b)
+
+    rewrite_object(src, src.version_key("wood", 1), flip_last)
+    with pytest.raises(CorruptFileError, match="checksum mismatch"):
         export_bundle(src, ["wood"], tmp_path / "out.goalbank")
     assert not (tmp_path / "out.goalbank").exists()
-    assert torch.equal(src.get("obsidian:v1").goal, src.get("obsidian:v1").goal)
+    assert not list(tmp_path.glob(".out.goalbank*"))  # no partial file left behind either
+    assert torch.equal(src.get("obsidian:v1").goal, pristine)  # the rest of the bank is untouched
+
+
+@pytest.mark.parametrize("direction", ["local->memory", "memory->local"])
+def test_bundles_move_tasks_between_backends(tmp_path: Path, direction: str) -> None:
+    local, memory = GoalBank(tmp_path / "local"), GoalBank(storage=MemoryStorage("m"))
+    src, dst = (local, memory) if direction == "local->memory" else (memory, local)
+    _two_task_bank(src)
+    manifest = export_bundle(src, ["obsidian", "wood"], tmp_path / "b.goalbank")
+    assert manifest["source"] == src.location
+    assert len(import_bundle(dst, tmp_path / "b.goalbank").imported) == 4
+    assert dst.tasks() == ["obsidian", "wood"] and dst.verify().ok
+    for task in ("obsidian", "wood"):
+        for v in src.versions(task):
+            key = src.version_key(task, v)
+            assert dst.storage.read(key) == src.storage.read(key)

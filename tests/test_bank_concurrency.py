@@ -1,4 +1,9 @@
-"""Many real processes writing at once, SIGKILL at any instant, waiting and stale locks."""
+"""Many writers at once, SIGKILL at any instant, waiting and stale locks.
+
+Two halves. The contract tests (`backend_bank`) race threads against one bank and run once
+per storage backend. The rest are local-only by nature: they need real processes and real
+`flock`s, and a memory bank lives in one process.
+"""
 
 from __future__ import annotations
 
@@ -7,16 +12,130 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from goalbank.bank.store import GoalBank
-from goalbank.errors import LockTimeoutError
+from goalbank.errors import ConflictError, IncompatibleGoalError, LockTimeoutError
 from tests.conftest import put_goal
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---------------------------------------------------------------- contract: every backend, threads
+def _run_threads(target, n: int) -> list[BaseException]:
+    errors: list[BaseException] = []
+
+    def run(k: int) -> None:
+        try:
+            target(k)
+        except BaseException as e:  # reported by the test, not lost in the thread
+            errors.append(e)
+
+    threads = [threading.Thread(target=run, args=(k,), name=f"w{k}") for k in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert not any(t.is_alive() for t in threads), "a writer thread hung"
+    return errors
+
+
+def test_concurrent_puts_from_many_threads_all_land_with_distinct_versions(backend_bank: GoalBank) -> None:
+    def write(k: int) -> None:
+        bank = GoalBank(storage=backend_bank.storage, lock_timeout=60)  # one handle per writer
+        for i in range(6):
+            rec = bank.put(
+                "obsidian",
+                torch.full((1000,), float(i)),
+                prompt="p",
+                adapter="a",
+                policy_fingerprint="fp",
+                provenance={"writer": f"w{k}", "i": i},
+            )
+            assert rec.goal.shape == (1000,)
+            if i % 3 == 0:
+                bank.tag(rec.ref, "prod")
+
+    assert _run_threads(write, 4) == []
+    bank = backend_bank
+    assert bank.versions("obsidian") == list(range(1, 25))
+    writers: dict[str, list[int]] = {}
+    for info in bank.infos("obsidian"):
+        writers.setdefault(info.meta.provenance["writer"], []).append(info.meta.provenance["i"])
+    assert {w: sorted(i) for w, i in writers.items()} == {f"w{k}": list(range(6)) for k in range(4)}
+    report = bank.verify()
+    assert report.ok, report.problems
+    assert [e.seq for e in bank.events("obsidian")] == list(range(1, 9))
+
+
+def test_racing_compare_and_swap_has_exactly_one_winner(backend_bank: GoalBank) -> None:
+    for i in range(4):
+        put_goal(backend_bank, seed=i)
+    start = threading.Barrier(4)
+
+    def claim(k: int) -> None:
+        start.wait()
+        backend_bank.tag(f"obsidian:v{k + 1}", "prod", expected=None)
+
+    errors = _run_threads(claim, 4)
+    assert len(errors) == 3 and all(isinstance(e, ConflictError) for e in errors), errors
+    (event,) = backend_bank.events("obsidian")
+    assert event.old is None and backend_bank.aliases("obsidian") == {"prod": event.new}
+
+
+def _hold_lock(bank: GoalBank, seconds: float) -> tuple[threading.Thread, threading.Event]:
+    """Another writer (a thread) takes the task's lock and keeps it for `seconds`."""
+    locked = threading.Event()
+
+    def hold() -> None:
+        with bank.task_lock("obsidian"):
+            locked.set()
+            time.sleep(seconds)
+
+    t = threading.Thread(target=hold, name="holder", daemon=True)
+    t.start()
+    assert locked.wait(10)
+    return t, locked
+
+
+def test_lock_waits_then_times_out_naming_the_holder(backend_bank: GoalBank) -> None:
+    put_goal(backend_bank)
+    holder, _ = _hold_lock(backend_bank, 2.0)
+    slow = GoalBank(storage=backend_bank.storage, lock_timeout=0.5)
+    t0 = time.monotonic()
+    with pytest.raises(LockTimeoutError, match="timed out after 0s waiting for the lock") as e:
+        put_goal(slow, seed=1)
+    assert time.monotonic() - t0 >= 0.5
+    assert f"pid {os.getpid()}" in e.value.message and "GOALBANK_LOCK_TIMEOUT" in e.value.hint
+    assert slow.versions("obsidian") == [1]
+    holder.join()
+
+
+def test_a_writer_waiting_on_a_thread_proceeds_when_it_releases(backend_bank: GoalBank) -> None:
+    put_goal(backend_bank)
+    holder, _ = _hold_lock(backend_bank, 0.7)
+    t0 = time.monotonic()
+    put_goal(GoalBank(storage=backend_bank.storage, lock_timeout=10), seed=1)
+    assert 0.3 < time.monotonic() - t0 < 5
+    assert backend_bank.versions("obsidian") == [1, 2]
+    holder.join()
+
+
+def test_a_failed_write_releases_the_lock(backend_bank: GoalBank) -> None:
+    put_goal(backend_bank)
+    with pytest.raises(IncompatibleGoalError):  # refused while holding the task's lock
+        put_goal(backend_bank, dim=7)
+    impatient = GoalBank(storage=backend_bank.storage, lock_timeout=0)
+    put_goal(impatient, seed=1)  # would time out at once if the lock had leaked
+    assert impatient.versions("obsidian") == [1, 2]
+
+
+# ---------------------------------------------------------------- local only: processes and flock
 
 
 def _writer(root: Path, task: str, n: int, dim: int, tag_every: int = 0, name: str = "w") -> subprocess.Popen:
@@ -35,7 +154,7 @@ def test_concurrent_puts_from_many_processes_all_land_with_distinct_versions(tmp
     reads = 0
     reader = GoalBank(root)
     while any(p.poll() is None for p in procs):  # readers never see a torn file, and need no lock
-        if (root / "tasks" / "obsidian").exists() and reader.versions("obsidian"):
+        if reader.has_task("obsidian"):
             assert reader.get("obsidian").goal.shape == (200_000,)
             reads += 1
     outs = [p.communicate(timeout=240) for p in procs]
@@ -67,7 +186,7 @@ def test_sigkill_at_any_instant_leaves_a_bank_that_verifies(tmp_path: Path) -> N
         bank = GoalBank(root)
         report = bank.verify()
         assert report.ok, report.problems
-        versions = bank.versions("big") if (root / "tasks" / "big").exists() else []
+        versions = bank.versions("big")
         assert versions == list(range(1, len(versions) + 1))
         for v in versions[-2:]:
             assert bank.get(f"big:v{v}").goal.shape == (1_000_000,)

@@ -1,4 +1,9 @@
-"""The store: immutable versions, refs, aliases with CAS, event log, checks on bad input."""
+"""The store: immutable versions, refs, aliases with CAS, event log, checks on bad input.
+
+Contract tests: the module's `bank` is `backend_bank`, so every test taking it runs once per
+storage backend (local directory, memory). Damage is done through `rewrite_object` and
+friends, which edit the stored bytes of either backend behind the bank's back.
+"""
 
 from __future__ import annotations
 
@@ -8,20 +13,26 @@ import time
 
 import pytest
 import torch
-from safetensors.torch import save_file
+from safetensors.torch import save
 
 from goalbank.bank.names import parse_ref
 from goalbank.bank.store import GoalBank
 from goalbank.errors import (
     ConflictError,
     CorruptFileError,
+    GoalbankError,
     IncompatibleGoalError,
     InvalidGoalError,
     InvalidNameError,
     InvalidRefError,
     NotFoundError,
 )
-from tests.conftest import bank_state, put_goal
+from tests.conftest import bank_snapshot, delete_object, is_memory, put_goal, rewrite_object
+
+
+@pytest.fixture
+def bank(backend_bank: GoalBank) -> GoalBank:
+    return backend_bank
 
 
 def test_put_get_roundtrip_keeps_tensor_and_metadata(bank: GoalBank) -> None:
@@ -46,10 +57,14 @@ def test_put_get_roundtrip_keeps_tensor_and_metadata(bank: GoalBank) -> None:
     assert m.metrics["id"]["n"] == 1000 and m.config == {"beta": 0.6, "lr": 1e-3}
     assert m.provenance == {"rollout_set": "r1"} and len(m.tensor_sha256) == 64 and m.created_at.endswith("Z")
     # the metadata is plain JSON strings in the safetensors header, readable by any tool
-    from safetensors import safe_open
+    raw = bank.storage.read(bank.version_key("obsidian", 1))
+    (n,) = struct.unpack("<Q", raw[:8])
+    assert json.loads(json.loads(raw[8 : 8 + n])["__metadata__"]["task"]) == "obsidian"
+    if not is_memory(bank):
+        from safetensors import safe_open
 
-    with safe_open(got.location, "pt") as f:
-        assert json.loads(f.metadata()["task"]) == "obsidian"
+        with safe_open(got.location, "pt") as f:
+            assert json.loads(f.metadata()["task"]) == "obsidian"
 
 
 def test_versions_are_numbered_and_refs_resolve(bank: GoalBank) -> None:
@@ -122,7 +137,9 @@ def test_alias_state_at_a_past_time(bank: GoalBank) -> None:
 def test_unsafe_task_names_are_refused_without_touching_disk(bank: GoalBank, name: str) -> None:
     with pytest.raises(InvalidNameError, match="invalid task name"):
         put_goal(bank, task=name)
-    assert not bank.root.exists()
+    assert bank_snapshot(bank) == {} and bank.storage.is_empty()
+    if not is_memory(bank):
+        assert not bank.root.exists()
 
 
 def test_bad_refs() -> None:
@@ -134,17 +151,17 @@ def test_bad_refs() -> None:
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
 def test_nonfinite_goals_are_refused_and_nothing_changes(bank: GoalBank, value: float) -> None:
     put_goal(bank)
-    before = bank_state(bank.root)
+    before = bank_snapshot(bank)
     g = torch.zeros(512)
     g[7] = value
     with pytest.raises(InvalidGoalError, match="NaN or Inf"):
         bank.put("obsidian", g, prompt="p", adapter="steve1", policy_fingerprint="fp")
-    assert bank_state(bank.root) == before
+    assert bank_snapshot(bank) == before
 
 
 def test_wrong_shape_or_adapter_is_refused_and_nothing_changes(bank: GoalBank) -> None:
     put_goal(bank)
-    before = bank_state(bank.root)
+    before = bank_snapshot(bank)
     with pytest.raises(IncompatibleGoalError, match=r"shape .*disagrees with obsidian:v1"):
         put_goal(bank, dim=1024)
     with pytest.raises(IncompatibleGoalError, match="holds goals for adapter 'steve1'"):
@@ -169,7 +186,7 @@ def test_wrong_shape_or_adapter_is_refused_and_nothing_changes(bank: GoalBank) -
         put_goal(bank, metrics={"id": {"mean": float("nan"), "n": 3}})
     with pytest.raises(NotFoundError, match="parent version v9"):
         put_goal(bank, parent=9)
-    assert bank_state(bank.root) == before
+    assert bank_snapshot(bank) == before
 
 
 def test_unknown_task_version_alias_list_what_exists(bank: GoalBank) -> None:
@@ -187,48 +204,48 @@ def test_unknown_task_version_alias_list_what_exists(bank: GoalBank) -> None:
     assert "prod" in e.value.hint
 
 
-def _version_file(bank: GoalBank, task: str = "obsidian", v: int = 1):
-    return bank.root / "tasks" / task / f"v{v}.safetensors"
+def _flip(i: int, mask: int):
+    def edit(data: bytes) -> bytes:
+        b = bytearray(data)
+        b[i] ^= mask
+        return bytes(b)
+
+    return edit
 
 
 def test_byte_flip_in_tensor_data_is_detected(bank: GoalBank) -> None:
     put_goal(bank)
-    p = _version_file(bank)
-    data = bytearray(p.read_bytes())
-    data[-5] ^= 0x01  # inside the tensor bytes
-    p.write_bytes(bytes(data))
+    key = bank.version_key("obsidian", 1)
+    rewrite_object(bank, key, _flip(-5, 0x01))  # inside the tensor bytes
     with pytest.raises(CorruptFileError, match="checksum mismatch"):
         bank.get("obsidian")
     report = bank.verify()
-    assert not report.ok and str(p) in report.problems[0].location
+    assert not report.ok and bank.storage.describe(key) in report.problems[0].location
 
 
 def test_every_single_byte_flip_is_caught(bank: GoalBank) -> None:
     """Flip each byte of a small goal file in turn (header, metadata and data): none loads."""
     bank.put("tiny", torch.tensor([1.0, -2.0]), prompt="p", adapter="a", policy_fingerprint="fp")
-    p = _version_file(bank, "tiny")
-    pristine = p.read_bytes()
+    key = bank.version_key("tiny", 1)
+    pristine = bank.storage.read(key)
     assert struct.unpack("<Q", pristine[:8])[0] < len(pristine)
     undetected = []
     for i in range(len(pristine)):
-        data = bytearray(pristine)
-        data[i] ^= 0x20
-        p.write_bytes(bytes(data))
+        rewrite_object(bank, key, lambda _, i=i: _flip(i, 0x20)(pristine))
         try:
             bank.get("tiny")
             undetected.append(i)
         except CorruptFileError:
             pass
     assert undetected == []
-    p.write_bytes(pristine)
+    rewrite_object(bank, key, lambda _: pristine)
     assert bank.verify().ok
 
 
 def test_edited_metadata_is_caught(bank: GoalBank) -> None:
     """Changing the recorded fingerprint by hand (to dodge the policy check) is detected."""
     put_goal(bank)
-    p = _version_file(bank)
-    p.write_bytes(p.read_bytes().replace(b"policy-a", b"policy-b"))
+    rewrite_object(bank, bank.version_key("obsidian", 1), lambda b: b.replace(b"policy-a", b"policy-b"))
     with pytest.raises(CorruptFileError, match="metadata checksum mismatch"):
         bank.info("obsidian")
 
@@ -236,25 +253,38 @@ def test_edited_metadata_is_caught(bank: GoalBank) -> None:
 def test_truncated_and_foreign_files_are_reported(bank: GoalBank) -> None:
     put_goal(bank, task="a")
     put_goal(bank, task="b")
-    pa = _version_file(bank, "a")
-    pa.write_bytes(pa.read_bytes()[:-100])
+    rewrite_object(bank, bank.version_key("a", 1), lambda b: b[:-100])
     with pytest.raises(CorruptFileError, match="bytes but its header describes"):
         bank.get("a")
-    pb = _version_file(bank, "b", 2)
-    save_file({"w": torch.zeros(3)}, str(pb))  # a plain safetensors file, not ours
+    foreign = save({"w": torch.zeros(3)})  # a plain safetensors file, not ours
+    bank.storage.create(bank.version_key("b", 2), foreign)
     with pytest.raises(CorruptFileError, match="not a goalbank goal file"):
         bank.get("b")
-    (bank.root / "tasks" / "b" / "notes.txt").write_text("hi")
+    bank.storage.create("tasks/b/notes.txt", b"hi")
     problems = {p.location.rsplit("/", 1)[-1]: p.message for p in bank.verify().problems}
     assert set(problems) == {"v1.safetensors", "v2.safetensors", "notes.txt"}
 
 
 def test_renamed_version_file_is_caught(bank: GoalBank) -> None:
     put_goal(bank)
-    _version_file(bank).rename(_version_file(bank, v=2))
+    v1, v2 = bank.version_key("obsidian", 1), bank.version_key("obsidian", 2)
+    bank.storage.create(v2, bank.storage.read(v1))  # "rename": v1's bytes under v2's name ...
+    delete_object(bank, v1)  # ... and none left under its own
+    assert bank.versions("obsidian") == [2]
     with pytest.raises(CorruptFileError, match="file says it is obsidian:v1"):
         bank.info("obsidian:v2")
-    assert not bank.verify().ok
+    report = bank.verify()
+    assert not report.ok and report.problems[0].location == bank.storage.describe(v2)
+
+
+def test_a_version_copied_under_another_name_is_caught(bank: GoalBank) -> None:
+    put_goal(bank)
+    put_goal(bank, task="wood")
+    copy = bank.version_key("wood", 2)
+    bank.storage.create(copy, bank.storage.read(bank.version_key("obsidian", 1)))
+    with pytest.raises(CorruptFileError, match="file says it is obsidian:v1"):
+        bank.get("wood")
+    assert [p.location for p in bank.verify().problems] == [bank.storage.describe(copy)]
 
 
 def test_refuses_to_write_into_a_foreign_directory(tmp_path) -> None:
@@ -263,6 +293,15 @@ def test_refuses_to_write_into_a_foreign_directory(tmp_path) -> None:
     with pytest.raises(Exception, match="not a goalbank bank"):
         put_goal(GoalBank(tmp_path / "photos"))
     assert sorted(p.name for p in (tmp_path / "photos").iterdir()) == ["cat.jpg"]
+
+
+def test_refuses_to_write_into_a_store_holding_foreign_objects(bank: GoalBank) -> None:
+    bank.storage.create("photos/cat.jpg", b"x")
+    before = bank_snapshot(bank)
+    with pytest.raises(GoalbankError, match="is not empty and is not a goalbank bank") as e:
+        put_goal(bank)
+    assert bank.location in e.value.message
+    assert bank_snapshot(bank) == before and list(before) == ["photos/cat.jpg"]
 
 
 def test_video_prompt_records_hash(bank: GoalBank, tmp_path) -> None:
@@ -290,14 +329,14 @@ def test_index_cache_is_only_a_cache(bank: GoalBank) -> None:
     for i in range(3):
         put_goal(bank, seed=i)
     first = [i.meta for i in bank.infos("obsidian")]
-    index = bank.root / "tasks" / "obsidian" / ".index.json"
-    assert index.exists() and [i.meta for i in bank.infos("obsidian")] == first
-    index.write_text("{not json")  # a damaged cache is rebuilt, never trusted
+    index = "tasks/obsidian/.index.json"
+    assert bank.storage.exists(index) and [i.meta for i in bank.infos("obsidian")] == first
+    rewrite_object(bank, index, lambda _: b"{not json")  # a damaged cache is rebuilt, never trusted
     assert [i.meta for i in bank.infos("obsidian")] == first
-    index.unlink()
-    assert [i.meta for i in bank.infos("obsidian")] == first
-    p = bank.root / "tasks" / "obsidian" / "v2.safetensors"
-    p.write_bytes(p.read_bytes().replace(b"policy-a", b"policy-b"))  # tampering changes the stamp
+    delete_object(bank, index)
+    assert [i.meta for i in bank.infos("obsidian")] == first and bank.storage.exists(index)
+    key = bank.version_key("obsidian", 2)
+    rewrite_object(bank, key, lambda b: b.replace(b"policy-a", b"policy-b"))  # tampering changes the stamp
     with pytest.raises(CorruptFileError, match="metadata checksum mismatch"):
         bank.infos("obsidian")
-    assert bank.verify().problems[0].location == str(p)
+    assert bank.verify().problems[0].location == bank.storage.describe(key)

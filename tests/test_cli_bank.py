@@ -135,3 +135,19 @@ def test_read_only_commands_never_import_torch(filled: GoalBank, command: list[s
         [sys.executable, "-c", code, *command, "--bank", str(filled.root)], capture_output=True, text=True
     )
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_run_folders_beside_the_bank_are_not_bank_data(filled: GoalBank) -> None:
+    """`<bank>/runs` holds tuning runs (the default runs root); no command treats it as goals."""
+    before = json.loads(run_cli("list", "--json", bank=filled.root).stdout)
+    checked = json.loads(run_cli("verify", "--json", bank=filled.root).stdout)["checked_files"]
+    runs = filled.default_runs_root()
+    assert runs == filled.root / "runs"
+    (runs / "obsidian" / "abc-seed0" / "iter-1").mkdir(parents=True)
+    (runs / "obsidian" / "abc-seed0" / "iter-1" / "goal.safetensors").write_bytes(b"scratch")
+    (runs / "tasks" / "ghost").mkdir(parents=True)
+    assert json.loads(run_cli("list", "--json", bank=filled.root).stdout) == before
+    rep = json.loads(run_cli("verify", "--json", bank=filled.root).stdout)
+    assert rep["ok"] and rep["checked_files"] == checked
+    table = run_cli("list", bank=filled.root)
+    assert table.returncode == 0 and f"goal bank {filled.location}" in table.stdout

@@ -78,3 +78,40 @@ def test_sequence_writes_the_matrix(tmp_path: Path) -> None:
     assert (out / "cl.png").read_bytes()[:4] == b"\x89PNG"
     r = run_cli("sequence", "toy_right", "pickup_blue_box", bank=tmp_path / "b")
     assert r.returncode == 2 and "one policy family" in r.stderr
+
+
+def test_adapter_options_are_recorded_so_a_plain_eval_passes(tmp_path: Path) -> None:
+    """-O options define the policy (here the toy's weight seed): tuning records them itself and
+    `eval --all` with no flags rebuilds the same policy."""
+    b = tmp_path / "b"
+    r = run_cli("tune", "toy_right", *SMALL, "-O", "seed=1", "--json", bank=b)
+    assert r.returncode == 0, r.stderr[-3000:]
+    bank = GoalBank(b)
+    for info in bank.infos("toy_right"):
+        assert info.meta.config["adapter_options"] == {"seed": 1}
+        assert info.meta.config["adapter_config"]["seed"] == 1
+    r = run_cli("eval", "--all", "--json", bank=b)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    (res,) = json.loads(r.stdout)["results"]
+    assert res["status"] == "ok" and not res["failed"]
+    assert all(s["changed_episodes"] == 0 for s in res["splits"])
+    # the default policy (seed 0) is another network: evaluating with it is refused, not silently run
+    r = run_cli("eval", "--all", "-O", "seed=0", bank=b)
+    assert r.returncode == 1 and "policy changed" in (r.stdout + r.stderr)
+
+
+def test_a_task_held_by_another_adapter_fails_before_any_rollout(tmp_path: Path) -> None:
+    """The bank's adapter, goal shape and dtype for the task are checked before the first rollout."""
+    import torch
+
+    b = tmp_path / "b"
+    bank = GoalBank(b)
+    bank.put("toy_right", torch.zeros(16, dtype=torch.float64), prompt="x", adapter="babyai",
+             policy_fingerprint="sha256:" + "0" * 64, metrics={}, method="prompt")
+    runs = tmp_path / "runs"
+    r = run_cli("tune", "toy_right", *SMALL, "--runs-root", str(runs), bank=b)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "cannot tune toy_right with toy" in r.stderr and "babyai" in r.stderr and "Traceback" not in r.stderr
+    assert "hint:" in r.stderr
+    assert not runs.exists() or not any(runs.rglob("*.safetensors"))  # not one episode was collected
+    assert bank.versions("toy_right") == [1]

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from goalbank.adapters.toy.adapter import ToyAdapter
 
+from goalbank.algorithm import tune
 from goalbank.bank.store import GoalBank
+from goalbank.config import TuneConfig
 from goalbank.continual import CLMatrix, run_goalbank_sequence
 from goalbank.evaluate import evaluate_bank, evaluate_goal
-from goalbank.pgt import tune
 from goalbank.tasks import load_task
-from goalbank.tuner import TuneConfig
 from tests.conftest import run_cli
 
 SMALL = {

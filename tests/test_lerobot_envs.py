@@ -113,9 +113,10 @@ def test_libero_missing_is_reported_up_front(monkeypatch: pytest.MonkeyPatch, tm
     # installed but never configured: LIBERO would block on input() at import
     monkeypatch.setattr(envmod, "installed", lambda m: True)
     monkeypatch.setenv("LIBERO_CONFIG_PATH", str(tmp_path / "cfg"))
+    cfg_file = tmp_path / "cfg" / "config.yaml"
     with pytest.raises(MissingDependencyError, match="not configured") as e:
         envmod.env_factory(spec, spec.env)
-    assert "config.yaml" in str(e.value)
+    assert str(cfg_file) in str(e.value)  # the file LIBERO_CONFIG_PATH names, not ~/.libero's
     # configured, assets never downloaded
     (tmp_path / "cfg").mkdir()
     for d in ("bddl", "init"):
@@ -126,23 +127,62 @@ def test_libero_missing_is_reported_up_front(monkeypatch: pytest.MonkeyPatch, tm
     )
     with pytest.raises(MissingDependencyError, match="assets") as e:
         envmod.env_factory(spec, spec.env)
-    assert "hub" in (e.value.hint or "")
+    assert "hub" in (e.value.hint or "") and f"paths from {cfg_file}" in str(e.value)
+    # the folders that config names are the ones checked: once they exist, the factory is built
+    for d in envmod.LIBERO_ASSET_DIRS:
+        (tmp_path / "assets" / d).mkdir(parents=True)
+    make = envmod.env_factory(spec, spec.env)
+    assert make.func is envmod.LeRobotEnv and make.args[0]["task_id"] == spec.env["task_id"]
     with pytest.raises(TaskSpecError, match="task_id"):
         envmod.env_factory(spec, {"suite": "libero_goal"})
-    assert os.environ["LIBERO_CONFIG_PATH"].endswith("cfg")
 
 
-def test_tune_a_libero_task_fails_before_loading_weights(tmp_path: Path) -> None:
-    """Without hf-libero, `goalbank tune` names LIBERO (not the unreachable weights) and stores nothing."""
-
-    env = {**os.environ, "GOALBANK_HOME": str(tmp_path / "bank"), "HF_HUB_OFFLINE": "1"}
-    proc = subprocess.run(
+def _tune_libero(tmp_path: Path, **env: str) -> subprocess.CompletedProcess:
+    e = {
+        **os.environ,
+        "GOALBANK_HOME": str(tmp_path / "bank"),
+        "HF_HUB_OFFLINE": "1",
+        "COLUMNS": "400",
+        **env,
+    }
+    return subprocess.run(
         [sys.executable, "-m", "goalbank.cli.app", "tune", "libero_goal_turn_on_the_stove"],
         capture_output=True,
         text=True,
-        env=env,
+        env=e,
         timeout=120,
     )
+
+
+def _nothing_stored(bank_dir: Path) -> bool:
+    from goalbank.bank.store import GoalBank
+
+    bank = GoalBank(bank_dir)
+    return bank.tasks() == [] and bank.storage.list("tasks") == []  # no version, not even a task folder
+
+
+def test_tune_a_libero_task_fails_before_loading_weights(tmp_path: Path) -> None:
+    """`goalbank tune` stops at the first LIBERO check that fails, names it (not the unreachable
+    weights) and stores nothing: without hf-libero it names hf-libero; with it importable (the
+    real package, or a stand-in `libero` package when it is not installed here) but never
+    configured, it names the missing config file."""
+    from goalbank.adapters.lerobot_envs.env import installed
+
+    if not installed("libero"):
+        proc = _tune_libero(tmp_path / "absent")
+        assert proc.returncode == 2, proc.stderr
+        assert "hf-libero" in proc.stderr and "checkpoint" not in proc.stderr
+        assert _nothing_stored(tmp_path / "absent" / "bank")
+        stand_in = tmp_path / "site" / "libero"
+        stand_in.mkdir(parents=True)
+        (stand_in / "__init__.py").write_text("")
+        path = os.pathsep.join(p for p in (str(tmp_path / "site"), os.environ.get("PYTHONPATH")) if p)
+        extra = {"PYTHONPATH": path}
+    else:
+        extra = {}
+    cfg = tmp_path / "libero-cfg"  # never created
+    proc = _tune_libero(tmp_path / "present", LIBERO_CONFIG_PATH=str(cfg), **extra)
     assert proc.returncode == 2, proc.stderr
-    assert "hf-libero" in proc.stderr and "checkpoint" not in proc.stderr
-    assert not (tmp_path / "bank" / "goals").exists() or not any((tmp_path / "bank" / "goals").iterdir())
+    assert "not configured" in proc.stderr and str(cfg / "config.yaml") in proc.stderr
+    assert "hf-libero" not in proc.stderr and "checkpoint" not in proc.stderr
+    assert _nothing_stored(tmp_path / "present" / "bank")

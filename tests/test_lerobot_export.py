@@ -21,10 +21,11 @@ from goalbank.adapters.lerobot_envs.export import (
 from goalbank.adapters.openvla.adapter import load_adapter
 from goalbank.adapters.openvla.tiny import TinyOpenVLAConfig, write_tiny_openvla
 
+from goalbank.envs import env_factory
 from goalbank.errors import ConflictError, GoalbankError
-from goalbank.evaluate import env_factory
+from goalbank.pools import SerialEnvPool
 from goalbank.records import RolloutSet
-from goalbank.rollout import SerialEnvPool, collect
+from goalbank.rollout import collect
 from goalbank.tasks import load_task
 
 pytestmark = pytest.mark.lerobot

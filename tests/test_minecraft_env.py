@@ -86,6 +86,8 @@ def test_env_factory_is_picklable_and_requires_rewards() -> None:
 
 
 def test_without_the_engine_tune_obsidian_fails_at_once(tmp_path: Path) -> None:
+    from goalbank.bank.store import GoalBank
+
     env = {
         "GOALBANK_HOME": str(tmp_path / "bank"),
         "MINESTUDIO_DIR": str(tmp_path / "ms"),
@@ -101,7 +103,8 @@ def test_without_the_engine_tune_obsidian_fails_at_once(tmp_path: Path) -> None:
     assert proc.returncode == 2, proc.stderr
     assert "Minecraft simulator cannot run here" in proc.stderr and "engine is not downloaded" in proc.stderr
     assert "goalbank[minecraft]" in proc.stderr and "download_engine" in proc.stderr
-    assert not (tmp_path / "bank" / "goals").exists() or not any((tmp_path / "bank" / "goals").iterdir())
+    bank = GoalBank(tmp_path / "bank")  # where GOALBANK_HOME pointed the CLI
+    assert bank.tasks() == [] and bank.storage.list("tasks") == []  # no version, not even a task folder
     assert not (tmp_path / "ms").exists()  # MineStudio's makedirs side effect never ran
 
 
@@ -115,40 +118,37 @@ def test_missing_engine_is_reported_before_minecraftsim_can_prompt(tmp_path: Pat
 def test_one_full_pgt_iteration_on_minecraft_rollouts_stores_a_goal(tmp_path: Path, monkeypatch) -> None:
     """`tune` into a bank, then `eval --all` re-runs the stored goals on the same seeds, and
     `goalbank.load` hands the goal to deployment."""
-    from goalbank.adapters.groot.adapter import load_adapter
-
     import goalbank
+    from goalbank.algorithm import tune
     from goalbank.bank.store import GoalBank
+    from goalbank.config import TuneConfig
     from goalbank.evaluate import evaluate_bank
-    from goalbank.pgt import tune
     from goalbank.records import RolloutSet
-    from goalbank.tuner import TuneConfig
+    from goalbank.registry import get_family
 
     video = write_video(tmp_path / "collect_obsidian.mp4")
     spec = dataclasses.replace(load_task("obsidian"), max_steps=12)
     tiny_groot().save_pretrained(tmp_path / "ckpt")
     options = {"checkpoint": str(tmp_path / "ckpt"), "frame_size": 32, "chunk": 4, "videos": str(tmp_path)}
-    adapter = load_adapter(None, **options)
+    adapter = get_family("groot").build_adapter(None, options)  # as `goalbank tune -O ...` builds it
     assert Path(spec.prompt["video"]).name == video.name
     cfg = TuneConfig(
         iterations=1,
         rollouts=12,
         pairs=3,
-        selection="top_bottom",
+        pair_mode="top_bottom",
         epochs=5,
         eval_episodes=6,
         val_episodes=4,
         preflight_episodes=0,
         envs=4,
-        select="heldout_loss",
+        checkpoint_select="heldout_loss",
         holdout=0.0,
         lr=0.1,
     )
     bank = GoalBank(tmp_path / "bank")
     with fake_engine(monkeypatch):
-        report = tune(
-            spec, adapter, bank, cfg, run_dir=tmp_path / "run", adapter_options=options, log=lambda *a: None
-        )
+        report = tune(spec, adapter, bank, cfg, run_dir=tmp_path / "run", log=lambda *a: None)
         results = evaluate_bank(bank, envs=4)  # what `goalbank eval --all` runs
     rollouts = RolloutSet(next((tmp_path / "run").glob("iter-1/rollouts*")))
     trajs = rollouts.load()
@@ -161,6 +161,7 @@ def test_one_full_pgt_iteration_on_minecraft_rollouts_stores_a_goal(tmp_path: Pa
     meta = bank.info(f"obsidian:v{versions[-1]}").meta
     assert meta.adapter == "groot" and meta.policy_fingerprint == adapter.fingerprint
     assert meta.config["adapter_config"]["frame_size"] == 32 and meta.method == "pgt-dpo"
+    assert meta.config["adapter_options"] == options  # recorded by the engine, from the adapter
     assert tuple(bank.get(f"obsidian:v{versions[-1]}").goal.shape) == (64,)
     (result,) = results
     assert result.error is None and result.splits and all(sp.verdict == "ok" for sp in result.splits)
@@ -177,7 +178,9 @@ def test_worker_processes_collect_the_same_episodes_as_in_process(monkeypatch) -
     import torch
     from goalbank.adapters.groot.adapter import GrootAdapter
 
-    from goalbank.rollout import ProcessEnvPool, SerialEnvPool, collect
+    from goalbank.pools import SerialEnvPool
+    from goalbank.pools.process import ProcessEnvPool
+    from goalbank.rollout import collect
     from tests.minecraft_support import FakeEngineEnvFactory
 
     adapter = GrootAdapter(tiny_groot(), source="test", frame_size=32, chunk=4)
@@ -204,7 +207,8 @@ def test_ray_actors_collect_the_same_episodes(monkeypatch) -> None:
     import torch
     from goalbank.adapters.groot.adapter import GrootAdapter
 
-    from goalbank.rollout import SerialEnvPool, collect, make_pool
+    from goalbank.pools import SerialEnvPool, make_pool
+    from goalbank.rollout import collect
     from tests.minecraft_support import FakeEngineEnvFactory
 
     adapter = GrootAdapter(tiny_groot(), source="test", frame_size=32, chunk=4)
@@ -213,8 +217,7 @@ def test_ray_actors_collect_the_same_episodes(monkeypatch) -> None:
     with fake_engine(monkeypatch):
         local = FakeEngineEnvFactory(OPTIONS, max_steps=5, obs_size=(32, 32), install=False)
         serial = collect(adapter, SerialEnvPool(local, 2), goal, [4, 5], **kw)[0]
-    monkeypatch.setenv("GOALBANK_POOL", "ray")
-    pool = make_pool(FakeEngineEnvFactory(OPTIONS, max_steps=5, obs_size=(32, 32)), 2, workers=2)
+    pool = make_pool(FakeEngineEnvFactory(OPTIONS, max_steps=5, obs_size=(32, 32)), 2, workers=2, kind="ray")
     try:
         assert type(pool).__name__ == "RayEnvPool"
         remote = collect(adapter, pool, goal, [4, 5], **kw)[0]
@@ -235,9 +238,9 @@ def test_people_ranked_task_collects_for_labelling_then_tunes_on_labels(tmp_path
     from goalbank.adapters.groot.adapter import GrootAdapter
 
     from goalbank.bank.store import GoalBank
+    from goalbank.config import TuneConfig
     from goalbank.errors import NoPreferenceSignalError
     from goalbank.labelled import tune_from_labels
-    from goalbank.tuner import TuneConfig
 
     spec = dataclasses.replace(load_task("explore_climb"), max_steps=6)
     assert spec.ranking == "human"

@@ -18,13 +18,14 @@ from goalbank.adapters.openvla.adapter import OpenVLAAdapter, load_adapter
 from goalbank.adapters.openvla.modeling_openvla import ActionTokenizer
 from goalbank.adapters.openvla.tiny import TinyOpenVLAConfig, write_tiny_openvla
 
+from goalbank.envs import env_factory
 from goalbank.errors import MissingDependencyError
-from goalbank.evaluate import env_factory
+from goalbank.optimize import tune_offline
 from goalbank.pairs import Pairs
+from goalbank.pools import SerialEnvPool
 from goalbank.protocol import Trajectory, TrajectoryBatch
-from goalbank.rollout import SerialEnvPool, collect
+from goalbank.rollout import collect
 from goalbank.tasks import load_task
-from goalbank.tuner import tune_offline
 
 pytestmark = pytest.mark.lerobot
 

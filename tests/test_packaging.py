@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -24,8 +25,12 @@ def test_import_goalbank_is_light() -> None:
 
 
 def test_wheel_contains_namespaced_packages(tmp_path: Path) -> None:
+    # build from a copy: an in-tree build leaves goalbank.egg-info in the repo, whose metadata
+    # (without entry points) would then shadow the installed one for processes started there
+    src = tmp_path / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", ".demo-bank"))
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path), str(src)],
         check=True,
         capture_output=True,
     )
@@ -41,6 +46,14 @@ def test_wheel_contains_namespaced_packages(tmp_path: Path) -> None:
     assert "goalbank/adapters/lerobot_envs/tasks/pusht.toml" in names
     assert "goalbank/baselines/full_finetune.py" in names and "goalbank/adapters/groot/adapter.py" in names
     assert not [n for n in names if n.startswith(("adapters/", "cli/", "tests/"))]
+    # every source package is in the wheel (a package missing from pyproject's list fails here)
+    mapping = {"goalbank": "goalbank", "adapters": "goalbank/adapters", "cli": "goalbank/cli"}
+    for src, dst in mapping.items():
+        for init in (ROOT / src).rglob("__init__.py"):
+            rel = init.relative_to(ROOT / src).as_posix()
+            assert f"{dst}/{rel}" in names, f"{src}/{rel} is not packaged: add it to pyproject's packages"
+    entry_points = next(n for n in names if n.endswith(".dist-info/entry_points.txt"))
+    assert "[goalbank.adapters]" in zipfile.ZipFile(wheel).read(entry_points).decode()
     top = {n.split("/")[0] for n in names if not n.startswith("goalbank-")}
     assert top == {"goalbank"}
 

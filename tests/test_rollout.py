@@ -13,9 +13,11 @@ from goalbank.adapters.toy.adapter import ToyAdapter
 from goalbank.adapters.toy.env import Corridor, env_factory
 
 from goalbank.errors import GoalbankError
+from goalbank.pools import SerialEnvPool
+from goalbank.pools.process import ProcessEnvPool
 from goalbank.protocol import Trajectory, sample_categorical
 from goalbank.records import RolloutSet, episode_from_bytes, episode_to_bytes
-from goalbank.rollout import ProcessEnvPool, SerialEnvPool, action_generator, collect
+from goalbank.rollout import action_generator, collect
 
 ROOT = Path(__file__).resolve().parents[1]
 FACTORY = env_factory(None, {"length": 11, "slip": 0.25})
@@ -164,7 +166,8 @@ import sys, time, torch
 from goalbank.adapters.toy.adapter import ToyAdapter
 from goalbank.adapters.toy.env import env_factory
 from goalbank.records import RolloutSet
-from goalbank.rollout import SerialEnvPool, collect
+from goalbank.pools import SerialEnvPool
+from goalbank.rollout import collect
 out = RolloutSet(sys.argv[1])
 goal = torch.tensor([0.45, 0.2, 0, 0, 0, 0, 0, 0])
 out.open({"task": "t", "split": "train", "adapter": "toy", "policy_fingerprint": "fp", "max_steps": 20,

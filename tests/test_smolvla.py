@@ -17,22 +17,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from goalbank.adapters.smolvla.adapter import (
-    LANG_TOKENS,
-    SmolVLAAdapter,
-    load_adapter,
-    tokenizer_digest,
-)
+from goalbank.adapters.smolvla.adapter import LANG_TOKENS, SmolVLAAdapter, load_adapter
 from goalbank.adapters.smolvla.tiny import TinySmolVLAConfig, write_tiny_smolvla
+from goalbank.adapters.soft_prompt import tokenizer_digest
 
+from goalbank.algorithm import tune
 from goalbank.bank.store import GoalBank
+from goalbank.config import TuneConfig
+from goalbank.envs import env_factory
 from goalbank.errors import GoalbankError, InvalidGoalError, MissingDependencyError, NotFoundError
-from goalbank.evaluate import env_factory
-from goalbank.pgt import tune
+from goalbank.pools import SerialEnvPool
 from goalbank.protocol import Trajectory, TrajectoryBatch
-from goalbank.rollout import SerialEnvPool, collect
+from goalbank.rollout import collect
 from goalbank.tasks import load_task
-from goalbank.tuner import TuneConfig, assert_goal_only, freeze
+from goalbank.trainables import assert_goal_only, freeze
 
 pytestmark = pytest.mark.lerobot
 TINY = TinySmolVLAConfig()
@@ -260,7 +258,7 @@ def test_a_full_tune_iteration_on_pusht_stores_a_goal(
         iterations=1,
         rollouts=6,
         pairs=2,
-        selection="top_bottom",
+        pair_mode="top_bottom",
         epochs=3,
         lr=1e-3,
         beta=0.3,

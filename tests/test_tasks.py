@@ -62,6 +62,8 @@ def test_spec_fields(tmp_path: Path) -> None:
         (lambda t: t.replace('family = "toy"', 'family = "nope"'), "family", "registered adapters"),
         (lambda t: t.replace("start = 2000", "start = 50"), "eval.ood.seeds", "disjoint"),
         (lambda t: t.replace("length = 13", "lenght = 13"), "eval.ood.options", "family's task docs"),
+        (lambda t: t.replace("length = 9", "length = 1"), "env", "family's task docs"),
+        (lambda t: t.replace("length = 9", 'length = "9"'), "env", "family's task docs"),
         (lambda t: t + "\n[tuning]\nlearning_rate = 1\n", "tuning.learning_rate", "allowed:"),
         (lambda t: "colour = 1\n" + t, "colour", "allowed top-level"),
         (lambda t: t.replace('text = "go right"', 'txt = "go right"'), "prompt", "text"),
@@ -109,3 +111,62 @@ def test_cli_tasks_and_adapters_json(tmp_path: Path) -> None:
     )
     r = run_cli("tasks", "--tasks-dir", str(tmp_path))
     assert r.returncode == 2 and str(bad) in r.stderr and "`metric`" in r.stderr
+
+
+BABYAI = """
+name = "{name}"
+family = "babyai"
+metric = "success"
+max_steps = 64
+[prompt]
+text = "pick up the blue box"
+[env]
+color = "blue"
+[train]
+seeds = {{ start = 0, count = 100 }}
+options = {{ room_size = 8, num_dists = 8 }}
+[eval.id]
+seeds = {{ start = 1000, count = 100 }}
+[eval.ood]
+seeds = {{ start = 2000, count = 100 }}
+options = {{ room_size = {room}, num_dists = {dists} }}
+"""
+
+
+def test_babyai_options_are_checked_without_minigrid(tmp_path: Path) -> None:
+    """The distractor count is bounded by the room (minigrid would search for a layout forever)."""
+    ok = _write(tmp_path, BABYAI.format(name="crowded", room=10, dists=12), name="crowded")
+    assert load_task_file(ok).split("ood").options == {"room_size": 10, "num_dists": 12}
+    for room, dists, problem in [
+        (6, 12, "too many for room_size 6"),
+        (10, -1, "at least 0"),
+        (8, 21, "at most 20"),
+    ]:
+        p = _write(tmp_path, BABYAI.format(name="crowded", room=room, dists=dists), name="crowded")
+        with pytest.raises(TaskSpecError, match=problem) as e:
+            load_task_file(p)
+        assert "`eval.ood.options`" in e.value.message
+
+
+def test_env_option_schemas_match_the_environments() -> None:
+    """One place documents each option (type, range, default): it must agree with the env."""
+    import inspect
+
+    from goalbank.adapters.babyai import task_options as babyai_options
+    from goalbank.adapters.option_schema import describe_options
+    from goalbank.adapters.toy import task_options as toy_options
+    from goalbank.adapters.toy.env import Corridor
+
+    defaults = {k: p.default for k, p in inspect.signature(Corridor).parameters.items()}
+    assert defaults == {k: o.default for k, o in toy_options.OPTIONS.items()}
+    for schema in (toy_options.OPTIONS, babyai_options.OPTIONS):
+        text = describe_options(schema)
+        assert all(f"{key}: {option.kind.__name__}" in text for key, option in schema.items())
+    pytest.importorskip("minigrid")
+    from goalbank.adapters.babyai.env import COLOR_NAMES, TargetLevel
+
+    assert tuple(COLOR_NAMES) == babyai_options.COLORS
+    params = inspect.signature(TargetLevel).parameters
+    for key, option in babyai_options.OPTIONS.items():
+        if key != "max_steps":  # the task's max_steps, set by env_factory
+            assert params[key].default == option.default, key

@@ -10,14 +10,16 @@ import torch
 from goalbank.adapters.toy.adapter import ToyAdapter
 from goalbank.adapters.toy.env import env_factory
 
+from goalbank.algorithm import tune
 from goalbank.bank.store import GoalBank
+from goalbank.config import TuneConfig
 from goalbank.errors import GoalbankError, NoPreferenceSignalError
+from goalbank.optimize import optimize_goal, tune_offline
 from goalbank.pairs import load_labelled_pairs, select_success
-from goalbank.pgt import tune
+from goalbank.pools import SerialEnvPool
 from goalbank.protocol import TrajectoryBatch
-from goalbank.rollout import SerialEnvPool, collect
+from goalbank.rollout import collect
 from goalbank.tasks import load_task, load_task_file
-from goalbank.tuner import TuneConfig, optimize_goal, tune_offline
 from tests.conftest import bank_state
 
 PROMPT = torch.tensor([0.45, 0.2, 0, 0, 0, 0, 0, 0])
@@ -47,8 +49,10 @@ def test_config_precedence() -> None:
     cfg = TuneConfig.resolve(ToyAdapter(), {"lr": 0.01, "epochs": 7}, {"epochs": 3, "beta": None})
     assert (cfg.lr, cfg.epochs, cfg.beta, cfg.rollouts) == (0.01, 3, 0.6, 200)  # cli > task > adapter > paper
     assert TuneConfig().lr == 1e-2 and TuneConfig().beta == 0.6 and TuneConfig().iterations == 3
-    with pytest.raises(GoalbankError, match="selection must be"):
-        TuneConfig(selection="best")
+    with pytest.raises(GoalbankError, match="pair_mode must be"):
+        TuneConfig(pair_mode="best")
+    with pytest.raises(GoalbankError, match="selection is now pair_mode"):
+        TuneConfig.resolve(ToyAdapter(), {"selection": "success"})
     with pytest.raises(GoalbankError, match="unknown tuning options"):
         TuneConfig.resolve(overrides={"learning_rate": 1})
 

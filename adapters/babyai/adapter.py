@@ -39,13 +39,13 @@ class BabyAIAdapter(PolicyAdapter):
         "rollouts": 300,
         "pairs": 50,
         "epochs": 50,
-        "selection": "success",
+        "pair_mode": "success",
         "eval_episodes": 1000,
         "val_episodes": 300,
         "preflight_episodes": 200,
         "envs": 64,
         # 10 held-out pairs make a noisy selector: validation rollouts choose among checkpoints
-        "select": "validation",
+        "checkpoint_select": "validation",
         "checkpoints": 5,
     }
 

@@ -2,7 +2,8 @@
 
 `TargetLevel` is a real minigrid `RoomGridLevel` whose mission is in BabyAI's grammar ("pick up
 the blue box", "go to the red ball"). With `strict=True` a wrong pickup ends the episode as a
-failure, so failed episodes are short and informative (PGT pitfalls, #3).
+failure, so failed episodes are short and informative (PGT pitfalls, #3). The options a task
+spec may set, with their ranges, are in `task_options.py`.
 """
 
 from __future__ import annotations
@@ -12,21 +13,10 @@ import io
 from functools import partial
 from typing import Any
 
+from goalbank.adapters.babyai.task_options import INSTRS, OBJ_TYPES
 from minigrid.core.constants import COLOR_NAMES
 from minigrid.envs.babyai.core.roomgrid_level import RoomGridLevel
 from minigrid.envs.babyai.core.verifier import GoToInstr, ObjDesc, PickupInstr
-
-OBJ_TYPES = ("ball", "box", "key")
-INSTRS = ("pickup", "goto")
-OPTIONS = {
-    "instr": str,
-    "color": str,
-    "obj_type": str,
-    "room_size": int,
-    "num_dists": int,
-    "strict": bool,
-    "max_steps": int,
-}
 
 
 class TargetLevel(RoomGridLevel):
@@ -94,21 +84,3 @@ def env_factory(spec: Any, options: dict[str, Any]) -> partial[TargetLevel]:
     if spec is not None:
         opts.setdefault("max_steps", spec.max_steps)
     return partial(make_env, **opts)
-
-
-def validate_options(options: dict[str, Any]) -> list[str]:
-    problems = []
-    for k, v in options.items():
-        if k not in OPTIONS:
-            problems.append(f"unknown option {k!r} (allowed: {', '.join(OPTIONS)})")
-        elif not isinstance(v, OPTIONS[k]) or (OPTIONS[k] is int and isinstance(v, bool)):
-            problems.append(f"option {k!r} must be {OPTIONS[k].__name__}, got {v!r}")
-    if options.get("instr", "pickup") not in INSTRS:
-        problems.append(f"instr must be one of {INSTRS}")
-    if options.get("color", "blue") not in COLOR_NAMES:
-        problems.append(f"color must be one of {tuple(COLOR_NAMES)}")
-    if options.get("obj_type", "box") not in OBJ_TYPES:
-        problems.append(f"obj_type must be one of {OBJ_TYPES}")
-    if isinstance(options.get("room_size"), int) and not 5 <= options["room_size"] <= 16:
-        problems.append("room_size must be between 5 and 16")
-    return problems

@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any, ClassVar
 
 import torch
@@ -33,8 +32,9 @@ from goalbank.adapters.minecraft.policy import (
     load_pretrained,
     offline_backbone,
 )
+from goalbank.adapters.minecraft.videos import resolve_video
 
-from goalbank.errors import InvalidGoalError, NotFoundError
+from goalbank.errors import InvalidGoalError
 from goalbank.protocol import TrajectoryBatch
 
 HUB_ID = "CraftJarvis/MineStudio_GROOT.18w_EMA"
@@ -42,10 +42,6 @@ HUB_HINT = (
     f"download the weights where the hub is reachable: `huggingface-cli download {HUB_ID} --local-dir "
     "~/models/groot` (config.json + model.safetensors), copy that folder here, and pass "
     "-O checkpoint=~/models/groot (or set GOALBANK_GROOT_CHECKPOINT)"
-)
-VIDEO_HINT = (
-    "GROOT is conditioned on a reference video: put the task's video (PGT's reference_videos/, "
-    "e.g. collect_obsidian.mp4) in a folder and pass -O videos=DIR or set GOALBANK_MINECRAFT_VIDEOS"
 )
 
 
@@ -59,20 +55,6 @@ class _Features(torch.nn.Module):
 
 def _identity(x: torch.Tensor) -> torch.Tensor:
     return x
-
-
-def resolve_video(prompt: dict[str, Any], videos: str | None) -> Path:
-    """The task's reference video: its own path if it exists, else its file name in `videos`."""
-    raw = prompt.get("video") or prompt.get("path")
-    if not raw:
-        raise InvalidGoalError("this task has no reference video, and GROOT needs one", hint=VIDEO_HINT)
-    path = Path(raw)
-    if path.is_file():
-        return path
-    folder = videos or os.environ.get("GOALBANK_MINECRAFT_VIDEOS")
-    if folder and (Path(folder).expanduser() / path.name).is_file():
-        return Path(folder).expanduser() / path.name
-    raise NotFoundError(f"reference video {path.name} not found", hint=VIDEO_HINT)
 
 
 class GrootAdapter(MinePolicyAdapter):

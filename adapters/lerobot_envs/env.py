@@ -12,13 +12,14 @@ from gym's `is_success` (the final-info form after an auto-reset included).
 
 from __future__ import annotations
 
+# numpy and torch are imported where they are used: listing LIBERO tasks (`goalbank tasks`)
+# reaches `check_libero` through this module and must stay light.
 import importlib.util
 import os
 from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from goalbank.adapters.lerobot_envs.spec import LIBERO_SUITES, validate_options
 
 from goalbank.errors import MissingDependencyError, TaskSpecError
@@ -149,6 +150,7 @@ class LeRobotEnv:
         return self._obs(raw), {}
 
     def step(self, action: Any) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+        import numpy as np
         import torch
 
         a = torch.as_tensor(np.asarray(action, dtype=np.float32)).reshape(1, -1)
@@ -162,6 +164,8 @@ class LeRobotEnv:
 
 def _success(info: dict[str, Any]) -> bool:
     """gym's `is_success`; after an auto-reset the episode's own value is in `final_info`."""
+    import numpy as np
+
     final = info.get("final_info")
     if isinstance(final, dict) and "is_success" in final:
         return bool(np.asarray(final["is_success"]).reshape(-1)[0])
@@ -190,11 +194,3 @@ def env_factory(spec: Any, options: dict[str, Any]) -> partial[LeRobotEnv]:
     if opts["suite"] == "pusht":
         opts.setdefault("task_text", PUSHT_TASK)
     return partial(LeRobotEnv, opts)
-
-
-def preflight(spec: Any) -> None:
-    """The family's up-front check (goalbank.registry.Family.preflight): a LIBERO task fails here,
-    before the policy's weights are loaded, when hf-libero or its assets are missing."""
-    suite = str({**getattr(spec, "env", {})}.get("suite", "pusht"))
-    if suite.startswith("libero"):
-        check_libero()

@@ -56,3 +56,14 @@ def validate_options(options: dict[str, Any]) -> list[str]:
     if options.get("control_mode", "relative") not in ("relative", "absolute"):
         problems.append("control_mode must be 'relative' or 'absolute'")
     return problems
+
+
+def preflight(spec: Any) -> None:
+    """The family's up-front check (goalbank.registry.Family.preflight): a LIBERO task fails here,
+    before the policy's weights are loaded, when hf-libero or its assets are missing. PushT needs
+    nothing beyond the packages, so listing its tasks never imports the env module (numpy)."""
+    suite = str({**getattr(spec, "env", {})}.get("suite", "pusht"))
+    if suite.startswith("libero"):
+        from goalbank.adapters.lerobot_envs.env import check_libero
+
+        check_libero()

@@ -26,7 +26,12 @@ import numpy as np
 import torch
 from goalbank.adapters.openvla.configuration_openvla import CONFIG_NAME, OpenVLAStyleConfig
 from goalbank.adapters.openvla.modeling_openvla import ActionTokenizer, OpenVLAStyle
-from goalbank.adapters.smolvla.adapter import resolve_pretrained, tokenizer_digest
+from goalbank.adapters.soft_prompt import (
+    check_goal_shape,
+    match_row_norms,
+    resolve_pretrained,
+    tokenizer_digest,
+)
 
 from goalbank.errors import GoalbankError, InvalidGoalError, MissingDependencyError, NotFoundError
 from goalbank.protocol import ActOutput, PolicyAdapter, TrajectoryBatch, sample_categorical
@@ -36,13 +41,14 @@ DEFAULT_CHECKPOINT = "openvla/openvla-7b"
 
 class OpenVLAAdapter(PolicyAdapter):
     name: ClassVar[str] = "openvla"
+    stateless: ClassVar[bool] = True  # one action per observation, no memory
     likelihood: ClassVar[str] = "exact"
     # the paper's OpenVLA / LIBERO-goal recipe: Adam, lr 1e-5, beta 0.3, 10 positive + 10 negative
     tuning_defaults: ClassVar[dict[str, Any]] = {
         "beta": 0.3,
         "lr": 1e-5,
         "pairs": 10,
-        "selection": "success",
+        "pair_mode": "success",
         "rollouts": 50,
         "epochs": 50,
         "logp_batch": 16,
@@ -136,13 +142,12 @@ class OpenVLAAdapter(PolicyAdapter):
             return self.model.get_input_embeddings()(self._ids[s:e]).detach().float().clone()
 
     def project_goal(self, goal: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
-        scale = reference.norm(dim=-1, keepdim=True) / goal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        return goal * scale
+        """Rescale each token row to the reference row's norm (embedding rows live near fixed norms)."""
+        return match_row_norms(goal, reference)
 
     def prefix_embeds(self, patches: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """(M, P, D) patches -> (M, S, D): BOS, patches, prompt with the goal over the span."""
-        if tuple(goal.shape) != self.goal_shape:
-            raise InvalidGoalError(f"goal shape {tuple(goal.shape)} does not match {self.goal_shape}")
+        check_goal_shape(goal, self.goal_shape)
         emb = self.model.get_input_embeddings()
         m = patches.shape[0]
         s, e = self._span

@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import re
 from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -37,14 +35,20 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
+from goalbank.adapters.soft_prompt import (
+    check_goal_shape,
+    json_digest,
+    match_row_norms,
+    resolve_pretrained,
+    tokenizer_digest,
+)
 
-from goalbank.errors import GoalbankError, InvalidGoalError, MissingDependencyError, NotFoundError
+from goalbank.errors import GoalbankError, InvalidGoalError, NotFoundError
 from goalbank.protocol import ActOutput, PolicyAdapter, TrajectoryBatch
 
 DEFAULT_CHECKPOINT = "lerobot/smolvla_base"
 LANG_TOKENS = "observation.language.tokens"
 LANG_MASK = "observation.language.attention_mask"
-_HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
 # config fields that name places or runtime choices, not behaviour (kept out of the fingerprint)
 _NOT_BEHAVIOUR = {"device", "pretrained_path", "vlm_model_name", "push_to_hub", "repo_id", "private", "tags"}
 _PROCESSOR_NOT_BEHAVIOUR = {"device", "tokenizer_name", "float_dtype"}
@@ -75,27 +79,6 @@ def seeded_generator(*parts: Any) -> torch.Generator:
     return torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") & ((1 << 63) - 1))
 
 
-def _digest(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def tokenizer_digest(tokenizer: Any) -> str:
-    """sha256 over what makes a tokenizer behave: its class, full serialisation (or vocab) and
-    special tokens, so a changed vocabulary changes the policy fingerprint."""
-    backend = getattr(tokenizer, "backend_tokenizer", None) or getattr(tokenizer, "_tokenizer", None)
-    body = backend.to_str() if backend is not None and hasattr(backend, "to_str") else None
-    if body is None:
-        body = json.dumps(sorted(tokenizer.get_vocab().items()))
-    return _digest(
-        {
-            "class": type(tokenizer).__name__,
-            "body": hashlib.sha256(body.encode()).hexdigest(),
-            "special": {k: str(v) for k, v in sorted(getattr(tokenizer, "special_tokens_map", {}).items())},
-            "padding_side": getattr(tokenizer, "padding_side", None),
-        }
-    )
-
-
 def pipeline_digest(pipeline: Any) -> str:
     """sha256 over a LeRobot processor pipeline's step configs and state (normalisation stats)."""
     h = hashlib.sha256()
@@ -114,47 +97,6 @@ def pipeline_digest(pipeline: Any) -> str:
 
 
 # ----------------------------------------------------------------------------- checkpoints
-
-
-def resolve_pretrained(
-    ref: str, what: str, allow: Sequence[str] | None = None, option: str = "checkpoint"
-) -> Path:
-    """A local directory for `ref` (a folder, or a hub id already cached or downloadable).
-
-    Hub downloads fail cleanly: the hint says what to fetch, where, and how to pass it.
-    """
-    path = Path(ref).expanduser()
-    if path.is_dir():
-        return path
-    if not _HUB_ID.match(ref):
-        raise NotFoundError(
-            f"{what} {ref!r} is neither a local folder nor a hub id",
-            hint=f"pass -O {option}=LOCAL_DIR (a folder with config.json and model.safetensors)",
-        )
-    fetch_hint = (
-        f"on a machine with internet run `hf download {ref} --local-dir DIR`, copy DIR here and pass "
-        f"-O {option}=DIR"
-    )
-    try:
-        from huggingface_hub import snapshot_download
-    except ImportError as e:  # pragma: no cover - lerobot depends on it
-        raise MissingDependencyError(f"cannot fetch {what} {ref!r}: huggingface_hub is missing") from e
-    try:
-        return Path(snapshot_download(ref, local_files_only=True, allow_patterns=allow))
-    except Exception:  # not cached: fall through to a download
-        pass
-    if os.environ.get("HF_HUB_OFFLINE", "").lower() in ("1", "true", "yes"):
-        raise MissingDependencyError(
-            f"{what} {ref!r} is not in the local Hugging Face cache and HF_HUB_OFFLINE is set",
-            hint=fetch_hint,
-        )
-    try:
-        return Path(snapshot_download(ref, allow_patterns=allow))
-    except Exception as e:
-        raise MissingDependencyError(
-            f"could not download {what} {ref!r} from the Hugging Face hub ({type(e).__name__})",
-            hint=fetch_hint,
-        ) from e
 
 
 def _load_policy(checkpoint: Path, options: dict[str, Any]) -> tuple[Any, Any, Any]:
@@ -247,7 +189,7 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
         "beta": 0.3,
         "lr": 1e-5,
         "pairs": 10,
-        "selection": "success",
+        "pair_mode": "success",
         "rollouts": 50,
         "epochs": 50,
         "trust_region": 0.1,
@@ -341,7 +283,7 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
         if cfg is None or not hasattr(cfg, "to_dict"):
             return None
         d = {k: v for k, v in cfg.to_dict().items() if k not in ("_name_or_path", "transformers_version")}
-        return _digest(d)
+        return json_digest(d)
 
     # --- goals ----------------------------------------------------------------------------
     def _tokenize(self, text: str, batch: int) -> dict[str, Any]:
@@ -377,8 +319,7 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
 
     def project_goal(self, goal: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         """Rescale each token row to the reference row's norm (embedding rows live near fixed norms)."""
-        scale = reference.norm(dim=-1, keepdim=True) / goal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        return goal * scale
+        return match_row_norms(goal, reference)
 
     @contextmanager
     def soft_prompt(self, goal: torch.Tensor, tokens: torch.Tensor) -> Iterator[dict[str, int]]:
@@ -387,8 +328,7 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
         The hook lives on this policy's module instance and is removed on exit, errors included.
         Yields a counter so callers can check the goal was really used.
         """
-        if tuple(goal.shape) != self.goal_shape:
-            raise InvalidGoalError(f"goal shape {tuple(goal.shape)} does not match {self.goal_shape}")
+        check_goal_shape(goal, self.goal_shape)
         seen = {"calls": 0}
 
         def hook(module: torch.nn.Module, args: tuple[Any, ...], output: torch.Tensor) -> torch.Tensor | None:

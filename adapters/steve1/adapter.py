@@ -27,8 +27,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch
-from goalbank.adapters.groot.adapter import resolve_video
 from goalbank.adapters.minecraft.policy import MINECRAFT_TUNING, MinePolicyAdapter, load_pretrained
+from goalbank.adapters.minecraft.videos import resolve_video
 
 from goalbank.errors import InvalidGoalError, NotFoundError
 
@@ -128,7 +128,7 @@ class Steve1Adapter(MinePolicyAdapter):
     def initial_goal(self, prompt: dict[str, Any]) -> torch.Tensor:
         kind = self.prompt_kind if prompt.get("video") or prompt.get("kind") == "video" else "text"
         if kind == "video":
-            frames = read_video(str(resolve_video(prompt, self.videos)))
+            frames = read_video(str(resolve_video(prompt, self.videos, policy="STEVE-1")))
             instruction: dict[str, Any] = {"cond_scale": self.cond_scale, "video": frames}
         else:
             if not prompt.get("text"):

@@ -9,8 +9,6 @@ from typing import Any
 
 import numpy as np
 
-OPTIONS = {"length": int, "slip": float, "target": str}
-
 
 class Corridor:
     def __init__(self, length: int = 9, slip: float = 0.1, target: str = "right") -> None:
@@ -40,14 +38,6 @@ class Corridor:
 
 
 def env_factory(spec: Any, options: dict[str, Any]) -> partial[Corridor]:
-    """A picklable factory, so process workers can build the env too."""
+    """A picklable factory, so process workers can build the env too (the options were checked
+    by `task_options.validate_options` when the spec was read)."""
     return partial(Corridor, **options)
-
-
-def validate_options(options: dict[str, Any]) -> list[str]:
-    problems = [f"unknown option {k!r} (allowed: {', '.join(OPTIONS)})" for k in options if k not in OPTIONS]
-    if options.get("target", "right") not in ("right", "left"):
-        problems.append("target must be 'right' or 'left'")
-    if isinstance(options.get("length"), int) and options["length"] < 3:
-        problems.append("length must be at least 3")
-    return problems

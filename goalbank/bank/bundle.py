@@ -3,7 +3,8 @@
 A bundle is an uncommitted tar (never extracted to disk) holding the original version
 files byte-for-byte and a manifest with each file's sha256. Import checks the whole bundle,
 and every conflict with the target bank, *before* writing anything; it never overwrites a
-version, and re-importing the same bundle is a no-op.
+version, and re-importing the same bundle is a no-op. It goes through the bank's public API
+only, so bundles move tasks between any two backends (a directory, memory, an object store).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from goalbank import __version__
 from goalbank.bank.format import parse_goal_file
 from goalbank.bank.names import check_task_name
 from goalbank.bank.storage import AlreadyExists
-from goalbank.bank.store import GoalBank, _now
+from goalbank.bank.store import GoalBank, utc_timestamp
 from goalbank.errors import ConflictError, CorruptFileError, IncompatibleGoalError
 
 BUNDLE_FORMAT = "goalbank.bundle/1"
@@ -32,8 +33,8 @@ def export_bundle(bank: GoalBank, tasks: list[str], output: str | os.PathLike[st
     """Write `tasks` (all versions, plus current aliases for reference) to one file."""
     entries, blobs = [], []
     for task in tasks:
-        for v in bank._require_task(check_task_name(task)):
-            key = bank._version_key(task, v)
+        for v in bank.require_versions(check_task_name(task)):
+            key = bank.version_key(task, v)
             raw = bank.storage.read(key)
             parse_goal_file(raw, bank.storage.describe(key))  # never export damage
             member = f"tasks/{task}/v{v}.safetensors"
@@ -43,9 +44,9 @@ def export_bundle(bank: GoalBank, tasks: list[str], output: str | os.PathLike[st
             blobs.append((member, raw))
     manifest = {
         "format": BUNDLE_FORMAT,
-        "created_at": _now(),
+        "created_at": utc_timestamp(),
         "goalbank_version": __version__,
-        "source": str(bank.root),
+        "source": bank.location,
         "entries": entries,
         "aliases": {t: bank.aliases(t) for t in tasks},
     }
@@ -89,10 +90,8 @@ def _read_bundle(path: Path) -> tuple[dict, dict[str, bytes]]:
     return manifest, members
 
 
-def import_bundle(bank: GoalBank, path: str | os.PathLike[str]) -> ImportResult:
-    """Add the bundle's versions to `bank`; all-or-nothing on any check failure."""
-    path = Path(path)
-    manifest, members = _read_bundle(path)
+def _planned_versions(path: Path, manifest: dict, members: dict[str, bytes]) -> list[tuple[str, int, bytes]]:
+    """Every manifest entry, checked against its bytes; the bundle must hold nothing else."""
     planned: list[tuple[str, int, bytes]] = []
     listed = set()
     for e in manifest.get("entries", []):
@@ -122,12 +121,17 @@ def import_bundle(bank: GoalBank, path: str | os.PathLike[str]) -> ImportResult:
     extra = set(members) - listed
     if extra:
         raise CorruptFileError(f"{path}: unlisted members {sorted(extra)[:3]}", hint=_BAD)
+    return planned
 
-    result = ImportResult()
+
+def _new_versions(
+    bank: GoalBank, planned: list[tuple[str, int, bytes]], result: ImportResult
+) -> list[tuple[str, int, bytes]]:
+    """The versions the bank lacks; identical ones are skipped, different ones refused."""
     todo = []
     conflicts = []
     for task, version, raw in planned:
-        key = bank._version_key(task, version)
+        key = bank.version_key(task, version)
         if bank.storage.exists(key):
             existing = parse_goal_file(bank.storage.read(key), bank.storage.describe(key)).meta
             incoming = parse_goal_file(raw, key).meta
@@ -145,26 +149,33 @@ def import_bundle(bank: GoalBank, path: str | os.PathLike[str]) -> ImportResult:
             f"the bank already has different versions at {', '.join(conflicts)}; nothing was imported",
             hint="import into a bank without those tasks, or export under a new task name; versions are never overwritten",
         )
-    for task in {t for t, _, _ in todo}:
-        incoming = [parse_goal_file(r, "bundle").meta for t, _, r in todo if t == task]
-        if bank.versions(task):
-            last = bank.info(task).meta
-            for m in incoming:
-                if (m.adapter, m.goal_shape, m.goal_dtype) != (
-                    last.adapter,
-                    last.goal_shape,
-                    last.goal_dtype,
-                ):
-                    raise IncompatibleGoalError(
-                        f"{task}:v{m.version} in the bundle ({m.adapter}, {m.goal_shape}) disagrees with the bank's "
-                        f"{task} ({last.adapter}, {last.goal_shape}); nothing was imported",
-                        hint="import it under another bank or task name",
-                    )
-    bank._ensure_bank()
+    for task, version, raw in todo:  # the same rule as `put`, from the same code
+        m = parse_goal_file(raw, "bundle").meta
+        problems = bank.compatibility_problems(
+            task, adapter=m.adapter, goal_shape=m.goal_shape, dtype=m.goal_dtype
+        )
+        if problems:
+            raise IncompatibleGoalError(
+                f"{task}:v{version} in the bundle disagrees with the bank's {task}: "
+                + "; ".join(problems)
+                + "; nothing was imported",
+                hint="import it under another bank or task name",
+            )
+    return todo
+
+
+def import_bundle(bank: GoalBank, path: str | os.PathLike[str]) -> ImportResult:
+    """Add the bundle's versions to `bank`; all-or-nothing on any check failure."""
+    path = Path(path)
+    manifest, members = _read_bundle(path)
+    planned = _planned_versions(path, manifest, members)
+    result = ImportResult()
+    todo = _new_versions(bank, planned, result)
+    bank.init()
     for task, version, raw in todo:
-        with bank.storage.lock(f"tasks/{task}/.lock", bank.lock_timeout):
+        with bank.task_lock(task):
             try:
-                bank.storage.create(bank._version_key(task, version), raw)
+                bank.storage.create(bank.version_key(task, version), raw)
             except AlreadyExists as e:
                 raise ConflictError(
                     f"{task}:v{version} appeared while importing; re-run the import",

@@ -13,7 +13,7 @@ from goalbank.errors import IncompatibleGoalError
 
 def _vector(bank: GoalBank, ref: str) -> tuple[str, np.ndarray, dict[str, Any]]:
     task, version = bank.resolve(ref)
-    key = bank._version_key(task, version)
+    key = bank.version_key(task, version)
     parsed = parse_goal_file(bank.storage.read(key), bank.storage.describe(key))
     info = parsed.header.tensors["goal"]
     return (

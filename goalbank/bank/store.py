@@ -7,11 +7,16 @@ Layout of a bank directory (see README "Bank layout")::
     tasks/<task>/events/<seq>.json     one alias move each, append-only, numbered 1, 2, ...
     tasks/<task>/.lock                 flock target for writers of that task
     .tmp/                              staging for atomic creates (orphans are harmless)
+    runs/                              run folders: scratch, not bank data
 
 The version files and event files *are* the bank: alias state is a replay of the events,
 and nothing else is needed to rebuild it. Writers serialise per task through the lock, and
 every object is published with create-if-absent, so even a writer that bypassed the lock
 could not overwrite another's version or event.
+
+`GoalBank` only ever talks to its `Storage` in keys; it never builds a path. That is what
+lets the same code run on a directory (`LocalStorage`), in memory (`MemoryStorage`) or on an
+object store.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from goalbank import __version__
-from goalbank.bank.format import GoalMeta, hash_tensors, parse_goal_file, parse_header
+from goalbank.bank.format import FLOAT_DTYPES, GoalMeta, hash_tensors, parse_goal_file, parse_header
 from goalbank.bank.names import Ref, check_alias_name, check_task_name, parse_ref
 from goalbank.bank.storage import AlreadyExists, LocalStorage, Storage
 from goalbank.errors import (
@@ -61,7 +66,8 @@ def default_home() -> Path:
     return Path(base) / "goalbank"
 
 
-def _now() -> str:
+def utc_timestamp() -> str:
+    """Now, as the bank writes times (UTC, microseconds): such strings sort chronologically."""
     return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
@@ -245,8 +251,28 @@ _DTYPE_TAG = {
 }
 
 
+def dtype_tag(dtype: Any) -> str:
+    """The safetensors tag ("F32", "BF16", ...) of a goal dtype: a torch.dtype or a tag.
+
+    The bank records dtypes as tags, so a pre-flight check can compare without torch.
+    Anything that is not a floating-point goal dtype raises InvalidGoalError, as `put` would.
+    """
+    tag = _DTYPE_TAG.get(str(dtype)) or (dtype.upper() if isinstance(dtype, str) else None)
+    if tag not in FLOAT_DTYPES:
+        raise InvalidGoalError(
+            f"goal dtype {dtype} is not a floating-point dtype the bank stores",
+            hint="goals are F16, BF16, F32 or F64 (torch.float16, torch.bfloat16, torch.float32, torch.float64)",
+        )
+    return tag
+
+
 class GoalBank:
     """A bank of per-task goal versions. `GoalBank()` opens the default home.
+
+    `GoalBank(path)` is a directory bank; `GoalBank(storage=MemoryStorage())` (or any other
+    `Storage`) runs the very same code on another backend, because the bank speaks to its
+    storage in keys only. `root` is the directory of a local bank and None otherwise; use
+    `location` to name the bank and `default_runs_root()` for run data.
 
     Reads never take locks: every object is complete once visible. Writes take the task's
     lock (waiting up to `lock_timeout` seconds) and publish with create-if-absent.
@@ -258,24 +284,50 @@ class GoalBank:
         *,
         storage: Storage | None = None,
         lock_timeout: float | None = None,
+        runs_root: str | os.PathLike[str] | None = None,
     ) -> None:
-        self.root = Path(root) if root is not None else default_home()
-        self.storage: Storage = storage if storage is not None else LocalStorage(self.root)
+        if storage is None:
+            storage = LocalStorage(Path(root) if root is not None else default_home())
+        self.storage: Storage = storage
+        self.root: Path | None = (
+            Path(root) if root is not None else storage.root if isinstance(storage, LocalStorage) else None
+        )
+        self.runs_root = Path(runs_root) if runs_root is not None else None
         self.lock_timeout = (
             lock_timeout if lock_timeout is not None else float(os.environ.get("GOALBANK_LOCK_TIMEOUT", "30"))
         )
 
+    @property
+    def location(self) -> str:
+        """Where the bank lives, for people: a directory path, or e.g. `memory://<name>`."""
+        return self.storage.describe("")
+
     def __repr__(self) -> str:
-        return f"GoalBank({str(self.root)!r})"
+        return f"GoalBank({self.location!r})"
+
+    def default_runs_root(self) -> Path:
+        """Where run folders (rollouts, per-iteration results) go unless a caller says otherwise.
+
+        Run data is not bank data: it is never listed, verified or bundled. It goes to
+        `runs_root` if given, else the backend's scratch folder (`<root>/runs` for a local
+        bank, a temporary directory for a memory bank). Nothing is created here.
+        """
+        return self.runs_root if self.runs_root is not None else self.storage.scratch_dir()
 
     # ---------------------------------------------------------------- keys
     @staticmethod
-    def _version_key(task: str, version: int) -> str:
+    def version_key(task: str, version: int) -> str:
+        """The storage key of one version (names must already be checked)."""
         return f"tasks/{task}/v{version}.safetensors"
 
     @staticmethod
-    def _event_key(task: str, seq: int) -> str:
+    def event_key(task: str, seq: int) -> str:
+        """The storage key of one alias event."""
         return f"tasks/{task}/events/{seq:08d}.json"
+
+    def task_lock(self, task: str) -> contextlib.AbstractContextManager[None]:
+        """The lock every writer of `task` holds while it adds a version or an event."""
+        return self.storage.lock(f"tasks/{task}/.lock", self.lock_timeout)
 
     # ---------------------------------------------------------------- reading
     def tasks(self) -> list[str]:
@@ -287,12 +339,20 @@ class GoalBank:
         found = (_VERSION_FILE.fullmatch(n) for n in self.storage.list(f"tasks/{task}"))
         return sorted(int(m.group(1)) for m in found if m)
 
-    def _require_task(self, task: str) -> list[int]:
+    def has_task(self, task: str) -> bool:
+        """Whether `task` has at least one version (False for an unknown task, or no bank yet).
+
+        An invalid task name still raises InvalidNameError: no such task can ever exist.
+        """
+        return bool(self.versions(task))
+
+    def require_versions(self, task: str) -> list[int]:
+        """The versions of `task`; NotFoundError listing the bank's tasks if it has none."""
         versions = self.versions(task)
         if not versions:
             known = self.tasks()
             raise NotFoundError(
-                f"unknown task {task!r} in bank {self.root}",
+                f"unknown task {task!r} in bank {self.location}",
                 hint=f"tasks in this bank: {', '.join(known)}"
                 if known
                 else "this bank is empty; add a goal with `goalbank tune TASK` or GoalBank.put",
@@ -302,7 +362,7 @@ class GoalBank:
     def resolve(self, ref: str | Ref) -> tuple[str, int]:
         """Turn a reference into (task, version), listing what exists when it fails."""
         r = parse_ref(ref) if isinstance(ref, str) else ref
-        versions = self._require_task(r.task)
+        versions = self.require_versions(r.task)
         if r.version is not None:
             if r.version not in versions:
                 raise NotFoundError(
@@ -321,8 +381,9 @@ class GoalBank:
             return r.task, aliases[r.alias]
         return r.task, versions[-1]
 
-    def _read_info(self, task: str, version: int) -> GoalInfo:
-        key = self._version_key(task, version)
+    def read_header_info(self, task: str, version: int) -> GoalInfo:
+        """One version's metadata, read and checked from its header now (no index cache)."""
+        key = self.version_key(task, version)
         where = self.storage.describe(key)
         head = self.storage.read_head(key, HEAD_BYTES)
         header = parse_header(head, where) if len(head) >= 8 else None
@@ -342,10 +403,10 @@ class GoalBank:
         """Metadata of every version of `task`, oldest first.
 
         Served from `tasks/<task>/.index.json`, a cache of already-checked headers keyed by each
-        file's (size, mtime, inode) stamp; any file whose stamp changed is re-read and re-checked.
-        Deleting the index loses nothing.
+        object's storage stamp ((size, mtime, inode) on disk); any object whose stamp changed is
+        re-read and re-checked. Deleting the index loses nothing.
         """
-        versions = self._require_task(task)
+        versions = self.require_versions(task)
         index_key = f"tasks/{task}/.index.json"
         try:
             cache = json.loads(self.storage.read(index_key))
@@ -356,7 +417,7 @@ class GoalBank:
         entries = cache.get("entries", {})
         out, dirty = [], False
         for v in versions:
-            key = self._version_key(task, v)
+            key = self.version_key(task, v)
             stamp = self.storage.stamp(key)
             hit = entries.get(str(v))
             if hit is not None and hit["stamp"] == stamp:
@@ -365,7 +426,7 @@ class GoalBank:
                     continue
                 except TypeError:
                     pass
-            info = self._read_info(task, v)
+            info = self.read_header_info(task, v)
             entries[str(v)] = {"stamp": stamp, "meta": info.meta.to_dict()}
             out.append(info)
             dirty = True
@@ -378,12 +439,12 @@ class GoalBank:
 
     def info(self, ref: str | Ref) -> GoalInfo:
         """Metadata of a version from its header only (cheap; no torch)."""
-        return self._read_info(*self.resolve(ref))
+        return self.read_header_info(*self.resolve(ref))
 
     def get(self, ref: str | Ref) -> GoalRecord:
         """The goal tensors and metadata, after checking the file's integrity."""
         task, version = self.resolve(ref)
-        key = self._version_key(task, version)
+        key = self.version_key(task, version)
         where = self.storage.describe(key)
         parsed = parse_goal_file(self.storage.read(key), where)
         if (parsed.meta.task, parsed.meta.version) != (task, version):
@@ -436,9 +497,9 @@ class GoalBank:
     def _append_event(self, task: str, **fields: Any) -> AliasEvent:
         events = self.events(task)
         seq = events[-1].seq + 1 if events else 1
-        event = AliasEvent(seq=seq, time=_now(), actor=_actor(), **fields)
+        event = AliasEvent(seq=seq, time=utc_timestamp(), actor=_actor(), **fields)
         try:
-            self.storage.create(self._event_key(task, seq), json.dumps(event.to_dict(), indent=1).encode())
+            self.storage.create(self.event_key(task, seq), json.dumps(event.to_dict(), indent=1).encode())
         except AlreadyExists as e:  # only possible if someone wrote without the lock
             raise ConflictError(f"alias event {seq} of {task} was written concurrently", hint="retry") from e
         return event
@@ -451,7 +512,7 @@ class GoalBank:
         """
         check_alias_name(alias)
         task, version = self.resolve(ref)
-        with self.storage.lock(f"tasks/{task}/.lock", self.lock_timeout):
+        with self.task_lock(task):
             current = self.aliases(task).get(alias)
             if expected is not ANY and expected != current:
                 raise ConflictError(
@@ -466,8 +527,8 @@ class GoalBank:
         """Move `alias` back to the target it had before its latest move (repeatable)."""
         check_task_name(task)
         check_alias_name(alias)
-        self._require_task(task)
-        with self.storage.lock(f"tasks/{task}/.lock", self.lock_timeout):
+        self.require_versions(task)
+        with self.task_lock(task):
             stack = self._replay(self.events(task)).get(alias, [])
             if len(stack) < 2:
                 raise NotFoundError(
@@ -505,40 +566,77 @@ class GoalBank:
 
     # ---------------------------------------------------------------- writing
     def init(self) -> None:
-        """Make `root` a bank (idempotent); refuses a non-empty directory that is not one."""
+        """Make the storage a bank (idempotent); refuses a non-empty store that is not one."""
         self._ensure_bank()
 
     def _ensure_bank(self) -> None:
         if self.storage.exists(MARKER):
             return
-        if (
-            isinstance(self.storage, LocalStorage)
-            and self.root.exists()
-            and any(not n.startswith(".") for n in os.listdir(self.root))
-        ):
+        if not self.storage.is_empty():
             raise GoalbankError(
-                f"{self.root} exists, is not empty and is not a goalbank bank",
+                f"{self.location} exists, is not empty and is not a goalbank bank",
                 hint="choose an empty or new directory with --bank / GOALBANK_HOME",
             )
         with contextlib.suppress(AlreadyExists):
             self.storage.create(MARKER, json.dumps({"format": BANK_FORMAT}).encode())
 
-    def _check_compatible(self, task: str, meta: GoalMeta) -> None:
-        """A task keeps one adapter and, for it, one goal shape and dtype."""
+    def compatibility_problems(
+        self,
+        task: str,
+        *,
+        adapter: str,
+        goal_shape: tuple[int, ...] | Mapping[str, Any],
+        dtype: Any,
+    ) -> list[str]:
+        """Why a goal like this could not be put into `task`; empty if it could (or no task yet).
+
+        A task keeps one adapter and, for it, one goal shape and dtype, so a tuner can ask
+        before spending hours on a goal the bank would refuse. `goal_shape` and `dtype`
+        describe the tensor named "goal" (dtype: "F32", "BF16", ... or a torch.dtype); `put`
+        passes mappings of every tensor instead. `put` raises on exactly these problems.
+        """
+        return [message for message, _ in self._incompatibilities(task, adapter, goal_shape, dtype)]
+
+    def _incompatibilities(
+        self, task: str, adapter: str, goal_shape: Any, dtype: Any
+    ) -> list[tuple[str, str]]:
+        """(message, hint) per reason, checked against the task's latest version."""
+        if isinstance(goal_shape, Mapping):
+            shapes = {str(n): [int(x) for x in s] for n, s in goal_shape.items()}
+        else:
+            shapes = {"goal": [int(x) for x in goal_shape]}
+        if isinstance(dtype, Mapping):
+            dtypes = {str(n): dtype_tag(d) for n, d in dtype.items()}
+        else:
+            dtypes = {"goal": dtype_tag(dtype)}
         versions = self.versions(task)
         if not versions:
-            return
-        last = self._read_info(task, versions[-1]).meta
-        if last.adapter != meta.adapter:
-            raise IncompatibleGoalError(
-                f"task {task!r} holds goals for adapter {last.adapter!r}, not {meta.adapter!r}; nothing was stored",
-                hint=f"store goals for {meta.adapter!r} under their own task name, e.g. {task}-{meta.adapter}",
+            return []
+        last = self.read_header_info(task, versions[-1]).meta
+        out = []
+        if last.adapter != adapter:
+            out.append(
+                (
+                    f"task {task!r} holds goals for adapter {last.adapter!r}, not {adapter!r}",
+                    f"store goals for {adapter!r} under their own task name, e.g. {task}-{adapter}",
+                )
             )
-        if last.goal_shape != meta.goal_shape or last.goal_dtype != meta.goal_dtype:
+        if last.goal_shape != shapes or last.goal_dtype != dtypes:
+            out.append(
+                (
+                    f"goal shape {shapes} / dtype {dtypes} disagrees with {task}:v{last.version} "
+                    f"({last.goal_shape} / {last.goal_dtype})",
+                    "the goal must come from the same policy family and configuration as the task's earlier goals",
+                )
+            )
+        return out
+
+    def _check_compatible(self, task: str, meta: GoalMeta) -> None:
+        """`put`'s refusal, built from the very list `compatibility_problems` returns."""
+        problems = self._incompatibilities(task, meta.adapter, meta.goal_shape, meta.goal_dtype)
+        if problems:
             raise IncompatibleGoalError(
-                f"goal shape {meta.goal_shape} / dtype {meta.goal_dtype} disagrees with {task}:v{last.version} "
-                f"({last.goal_shape} / {last.goal_dtype}); nothing was stored",
-                hint="the goal must come from the same policy family and configuration as the task's earlier goals",
+                "; ".join(m for m, _ in problems) + "; nothing was stored", hint=problems[0][1]
             )
 
     def put(
@@ -584,7 +682,7 @@ class GoalBank:
             tensor_sha256=hash_tensors(items),  # == tensors_sha256(tensors)
         )
         self._ensure_bank()
-        with self.storage.lock(f"tasks/{task}/.lock", self.lock_timeout):
+        with self.task_lock(task):
             versions = self.versions(task)
             if parent is not None and parent not in versions:
                 raise NotFoundError(
@@ -593,16 +691,16 @@ class GoalBank:
                 )
             version = (versions[-1] if versions else 0) + 1
             while True:
-                meta = GoalMeta(version=version, parent=parent, created_at=_now(), **fields)
+                meta = GoalMeta(version=version, parent=parent, created_at=utc_timestamp(), **fields)
                 self._check_compatible(task, meta)
                 data = st_save(tensors, metadata=meta.to_header())
                 try:
-                    self.storage.create(self._version_key(task, version), data)
+                    self.storage.create(self.version_key(task, version), data)
                     break
                 except AlreadyExists:  # a writer bypassed the lock; take the next number
                     version += 1
         return GoalRecord(
-            meta=meta, tensors=tensors, location=self.storage.describe(self._version_key(task, version))
+            meta=meta, tensors=tensors, location=self.storage.describe(self.version_key(task, version))
         )
 
     # ---------------------------------------------------------------- integrity
@@ -611,74 +709,75 @@ class GoalBank:
         report = VerifyReport()
         tasks = [check_task_name(task)] if task else self.storage.list("tasks")
         if task:
-            self._require_task(task)
+            self.require_versions(task)
         for t in tasks:
-            prefix = f"tasks/{t}"
             if not re.fullmatch(r"[a-z0-9][a-z0-9_.-]{0,63}", t):
-                report.problems.append(Problem(self.storage.describe(prefix), "unexpected entry in tasks/"))
+                report.problems.append(
+                    Problem(self.storage.describe(f"tasks/{t}"), "unexpected entry in tasks/")
+                )
                 continue
-            known: set[int] = set()
-            for name in self.storage.list(prefix):
-                key = f"{prefix}/{name}"
-                if name == "events":
-                    continue
-                m = _VERSION_FILE.fullmatch(name)
-                if not m:
-                    report.problems.append(
-                        Problem(self.storage.describe(key), "unexpected file in a task folder")
-                    )
-                    continue
-                report.checked_files += 1
-                try:
-                    parsed = parse_goal_file(self.storage.read(key), self.storage.describe(key))
-                    if (parsed.meta.task, parsed.meta.version) != (t, int(m.group(1))):
-                        raise CorruptFileError(f"file says it is {parsed.meta.task}:v{parsed.meta.version}")
-                    if parsed.meta.parent is not None and parsed.meta.parent >= parsed.meta.version:
-                        raise CorruptFileError(f"parent v{parsed.meta.parent} is not older than the version")
-                    known.add(parsed.meta.version)
-                except CorruptFileError as e:
-                    report.problems.append(Problem(self.storage.describe(key), e.message))
-            try:
-                events = self.events(t)
-            except CorruptFileError as e:
-                report.problems.append(Problem(self.storage.describe(f"{prefix}/events"), e.message))
-                continue
-            report.checked_files += len(events)
-            stacks: dict[str, list[int]] = {}
-            for i, e in enumerate(events, start=1):
-                where = self.storage.describe(self._event_key(t, e.seq))
-                stack = stacks.setdefault(e.alias, [])
-                current = stack[-1] if stack else None
-                if e.seq != i:
-                    report.problems.append(
-                        Problem(where, f"event sequence has a gap: expected {i}, found {e.seq}")
-                    )
-                if e.old != current:
-                    report.problems.append(
-                        Problem(
-                            where,
-                            f"event says {e.alias} moved from {_v(e.old)}, "
-                            f"but the log had it at {_v(current)}",
-                        )
-                    )
-                if e.new not in known:
-                    report.problems.append(Problem(where, f"{e.alias} points to missing version v{e.new}"))
-                if e.action == "rollback":
-                    if len(stack) >= 2:
-                        stack.pop()
-                else:
-                    stack.append(e.new)
-        report.orphans = (
-            [n for n in _list_hidden(self.root / ".tmp")] if isinstance(self.storage, LocalStorage) else []
-        )
+            known = self._verify_versions(t, report)
+            self._verify_events(t, known, report)
+        report.orphans = self.storage.orphans()
         return report
 
+    def _verify_versions(self, task: str, report: VerifyReport) -> set[int]:
+        """Check each object in the task's folder; return the versions that passed."""
+        prefix = f"tasks/{task}"
+        known: set[int] = set()
+        for name in self.storage.list(prefix):
+            key = f"{prefix}/{name}"
+            if name == "events":
+                continue
+            m = _VERSION_FILE.fullmatch(name)
+            if not m:
+                report.problems.append(
+                    Problem(self.storage.describe(key), "unexpected file in a task folder")
+                )
+                continue
+            report.checked_files += 1
+            try:
+                parsed = parse_goal_file(self.storage.read(key), self.storage.describe(key))
+                if (parsed.meta.task, parsed.meta.version) != (task, int(m.group(1))):
+                    raise CorruptFileError(f"file says it is {parsed.meta.task}:v{parsed.meta.version}")
+                if parsed.meta.parent is not None and parsed.meta.parent >= parsed.meta.version:
+                    raise CorruptFileError(f"parent v{parsed.meta.parent} is not older than the version")
+                known.add(parsed.meta.version)
+            except CorruptFileError as e:
+                report.problems.append(Problem(self.storage.describe(key), e.message))
+        return known
 
-def _list_hidden(path: Path) -> list[str]:
-    try:
-        return sorted(os.listdir(path))
-    except FileNotFoundError:
-        return []
+    def _verify_events(self, task: str, known: set[int], report: VerifyReport) -> None:
+        """Replay the event log strictly: no gaps, each move starts where the last ended."""
+        try:
+            events = self.events(task)
+        except CorruptFileError as e:
+            report.problems.append(Problem(self.storage.describe(f"tasks/{task}/events"), e.message))
+            return
+        report.checked_files += len(events)
+        stacks: dict[str, list[int]] = {}
+        for i, e in enumerate(events, start=1):
+            where = self.storage.describe(self.event_key(task, e.seq))
+            stack = stacks.setdefault(e.alias, [])
+            current = stack[-1] if stack else None
+            if e.seq != i:
+                report.problems.append(
+                    Problem(where, f"event sequence has a gap: expected {i}, found {e.seq}")
+                )
+            if e.old != current:
+                report.problems.append(
+                    Problem(
+                        where,
+                        f"event says {e.alias} moved from {_v(e.old)}, but the log had it at {_v(current)}",
+                    )
+                )
+            if e.new not in known:
+                report.problems.append(Problem(where, f"{e.alias} points to missing version v{e.new}"))
+            if e.action == "rollback":
+                if len(stack) >= 2:
+                    stack.pop()
+            else:
+                stack.append(e.new)
 
 
 def _v(version: int | None) -> str:
@@ -686,7 +785,7 @@ def _v(version: int | None) -> str:
 
 
 def _tensor_items(tensors: Mapping[str, torch.Tensor]) -> list[tuple[str, str, tuple[int, ...], bytes]]:
-    return [(n, _DTYPE_TAG[str(t.dtype)], tuple(t.shape), _raw_bytes(t)) for n, t in tensors.items()]
+    return [(n, dtype_tag(t.dtype), tuple(t.shape), _raw_bytes(t)) for n, t in tensors.items()]
 
 
 def tensors_sha256(tensors: Mapping[str, torch.Tensor]) -> str:
@@ -700,4 +799,14 @@ def _raw_bytes(t: torch.Tensor) -> bytes:
     return t.reshape(-1).view(torch.uint8).numpy().tobytes()
 
 
-__all__ = ["ANY", "GoalBank", "GoalInfo", "GoalRecord", "default_home", "file_prompt"]
+__all__ = [
+    "ANY",
+    "GoalBank",
+    "GoalInfo",
+    "GoalRecord",
+    "default_home",
+    "dtype_tag",
+    "file_prompt",
+    "tensors_sha256",
+    "utc_timestamp",
+]

@@ -1,97 +1,70 @@
-"""Baseline: sequential full fine-tuning (the paper's "naive continual learning").
+"""Baseline: sequential full fine-tuning (the paper's "naive continual learning", NCL).
 
-The same task sequence, the same rollouts per iteration, the same preference pairs and the
-same loss as PGT, but every policy parameter is trained (the goal stays the prompt's), with
-the policy before each update as the DPO reference. Each stage overwrites the shared policy,
-which is what makes earlier tasks degrade.
+The same stages as PGT (goalbank.stages): the same rollouts per iteration, the same pairs,
+the same loss, the same held-out pairs, checkpoint selection and validation gate. Only the
+trainable differs: every policy weight is trained (`PolicyWeightsTrainable`) with the goal
+fixed at the prompt's, and the policy before each update is the DPO reference. Each stage
+overwrites the shared policy, which is what makes earlier tasks degrade.
 """
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 import torch
 
+from goalbank.config import TuneConfig
 from goalbank.continual import CLMatrix, evaluate_all_tasks
 from goalbank.errors import NoPreferenceSignalError
-from goalbank.evaluate import env_factory
-from goalbank.losses import preference_loss
-from goalbank.pgt import select_pairs
-from goalbank.progress import bar
 from goalbank.protocol import PolicyAdapter
-from goalbank.rollout import collect, make_pool
-from goalbank.tuner import _LogProbs
+from goalbank.stages import (
+    RankedPairs,
+    TuningContext,
+    ValidationScores,
+    collect_stage,
+    iteration_seeds,
+    optimise_stage,
+    pair_stage,
+    select_and_gate,
+)
+from goalbank.tasks import TaskSpec
+from goalbank.trainables import PolicyWeightsTrainable
 
 
 def finetune_stage(
     adapter: PolicyAdapter,
-    spec: Any,
+    spec: TaskSpec,
     goal: torch.Tensor,
-    cfg: Any,
+    cfg: TuneConfig,
     lr: float,
     iteration: int,
     progress: Any = None,
 ) -> dict[str, Any]:
-    """One iteration on one task: collect with the current policy, pair, train all weights."""
-    seeds = spec.rollout_seeds.seeds(cfg.rollouts, offset=(iteration - 1) * cfg.rollouts)
-    pool = make_pool(env_factory(spec, "train"), min(cfg.envs, len(seeds)), cfg.workers)
-    try:
-        trajs, _ = collect(
-            adapter,
-            pool,
-            goal,
-            seeds,
-            max_steps=spec.max_steps,
-            scenario="train",
-            goal_ref="prompt",
-            salt=f"ft-{cfg.seed}-{iteration}",
-        )
-    finally:
-        pool.close()
-    pairs = select_pairs(cfg, trajs, seed=cfg.seed * 1000 + iteration)
-    used = sorted(set(pairs.chosen) | set(pairs.rejected))
-    pos = {t: i for i, t in enumerate(used)}
-    loss_cfg = cfg.loss_config()
-    used_trajs = [trajs[i] for i in used]
-    reference = copy.deepcopy(adapter)  # the policy before this update is the DPO reference
-    params = [p for m in adapter.modules() for p in m.parameters()]
-    for m in adapter.modules():
-        m.train(False)  # no dropout/sampling layers; gradients still flow
-    for p in params:
-        p.requires_grad_(True)
-    with torch.no_grad():
-        ref = _LogProbs(reference, used_trajs, cfg.logp_batch, loss_cfg.length_normalize, use_cache=False)(
-            goal
-        )
-    logps = _LogProbs(adapter, used_trajs, cfg.logp_batch, loss_cfg.length_normalize, use_cache=False)
-    opt = torch.optim.Adam(params, lr=lr)
-    c = [pos[i] for i in pairs.chosen]
-    r = [pos[i] for i in pairs.rejected]
-    with bar(progress, f"full fine-tune {spec.name}", cfg.epochs) as advance:
-        for _ in range(cfg.epochs):
-            cur = logps(goal)
-            loss, _ = preference_loss(loss_cfg, cur[c], cur[r], ref[c], ref[r], ref_traj_logps=cur)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            advance(1)
-    for p in params:
-        p.requires_grad_(False)
-    adapter._fingerprint = None  # the weights changed
+    """One iteration on one task: collect with the current policy, pair, train all weights,
+    keep the selected checkpoint (the policy is modified in place)."""
+    ctx = TuningContext(spec, adapter, replace(cfg, lr=lr), progress, lambda _msg: None)
+    salt = f"ft-{cfg.seed}-{iteration}"
+    collected = collect_stage(ctx, goal, iteration_seeds(ctx, iteration), label="prompt", salt=salt)
+    pairs = pair_stage(RankedPairs(cfg.pair_mode, cfg.pairs), collected, seed=cfg.seed * 1000 + iteration)
+    trainable = PolicyWeightsTrainable(adapter, goal)
+    opt = optimise_stage(ctx, trainable, collected, pairs, label=f"weights ({spec.name})")
+    verdict = select_and_gate(ctx, trainable, opt, ValidationScores(ctx), iteration)
+    trainable.finish(verdict.candidate)
     return {
         "pairs": len(pairs),
-        "n_success": int(sum(t.success for t in trajs)),
-        "final_loss": float(loss.detach()),
+        "n_success": int(sum(t.success for t in collected.trajectories)),
+        "outcome": verdict.outcome,
+        "optimize": opt.summary(),
     }
 
 
 def run_finetune_sequence(
-    specs: Sequence[Any],
+    specs: Sequence[TaskSpec],
     adapter: PolicyAdapter,
-    cfg: Any,
+    cfg: TuneConfig,
     *,
     lr: float = 1e-4,
     split: str = "id",

@@ -1,47 +1,18 @@
-"""The bank's narrow storage seam: a few operations on keys ("tasks/x/v1.safetensors").
-
-Everything above this layer speaks keys, never paths, so an object-store backend (fsspec,
-with conditional puts standing in for `create`) can replace `LocalStorage` without touching
-callers. The one primitive that makes the bank safe is `create`: write a complete object
-under a key *only if the key is absent*, atomically. Versions and alias events are both
-created that way, so concurrent writers can never overwrite each other and readers can
-never see a torn object.
-"""
+"""`LocalStorage`: the bank as a directory on a POSIX filesystem."""
 
 from __future__ import annotations
 
 import contextlib
 import errno
 import fcntl
-import json
 import os
-import socket
 import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Protocol
 
-from goalbank.errors import GoalbankError, LockTimeoutError
-
-
-class AlreadyExists(Exception):
-    """`create` found the key taken: another writer got there first."""
-
-
-class Storage(Protocol):
-    """What the bank needs from a backend. Keys use '/' separators and are pre-validated."""
-
-    def read(self, key: str) -> bytes: ...
-    def read_head(self, key: str, n: int) -> bytes: ...
-    def size(self, key: str) -> int: ...
-    def exists(self, key: str) -> bool: ...
-    def list(self, prefix: str) -> list[str]: ...
-    def create(self, key: str, data: bytes) -> None: ...
-    def stamp(self, key: str) -> list[int]: ...
-    def replace(self, key: str, data: bytes) -> None: ...
-    def lock(self, name: str, timeout: float) -> contextlib.AbstractContextManager[None]: ...
-    def describe(self, key: str) -> str: ...
+from goalbank.bank.storage.base import AlreadyExists, describe_holder, holder_record, lock_timeout_error
+from goalbank.errors import GoalbankError
 
 
 class LocalStorage:
@@ -52,15 +23,19 @@ class LocalStorage:
     instant leaves either no object or a complete one, plus at worst an orphan in `.tmp/`.
     Locks are `flock` locks: the kernel drops them when their holder dies, so a lock left by
     a killed process is recovered the moment anyone asks for it.
+
+    Run folders go to `<root>/runs` (where they always were); that folder is scratch, not
+    bank data, so it never counts against `is_empty` and never shows up under `tasks/`.
     """
 
     TMP = ".tmp"
+    SCRATCH = "runs"
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
 
     def _path(self, key: str) -> Path:
-        return self.root.joinpath(*key.split("/"))
+        return self.root.joinpath(*key.split("/")) if key else self.root
 
     def describe(self, key: str) -> str:
         return str(self._path(key))
@@ -79,23 +54,34 @@ class LocalStorage:
         return self._path(key).exists()
 
     def stamp(self, key: str) -> list[int]:
-        """What changes if the object is rewritten (size, mtime, inode): validates caches."""
+        """(size, mtime, inode): what changes if the file is rewritten, in place or not."""
         st = os.stat(self._path(key))
         return [st.st_size, st.st_mtime_ns, st.st_ino]
 
     def replace(self, key: str, data: bytes) -> None:
-        """Atomically overwrite a *cache* object (never used for versions or events)."""
         final = self._path(key)
+        final.parent.mkdir(parents=True, exist_ok=True)
         tmp = final.with_name(f".{final.name}.{os.getpid()}-{uuid.uuid4().hex}")
         tmp.write_bytes(data)
         os.replace(tmp, final)
 
     def list(self, prefix: str) -> list[str]:
-        """Names (not keys) directly under `prefix`; hidden names are the backend's own."""
         try:
             return sorted(n for n in os.listdir(self._path(prefix)) if not n.startswith("."))
         except FileNotFoundError:
             return []
+
+    def is_empty(self) -> bool:
+        return not [n for n in self.list("") if n != self.SCRATCH]
+
+    def orphans(self) -> list[str]:
+        try:
+            return sorted(os.listdir(self.root / self.TMP))
+        except FileNotFoundError:
+            return []
+
+    def scratch_dir(self) -> Path:
+        return self.root / self.SCRATCH
 
     def create(self, key: str, data: bytes) -> None:
         final = self._path(key)
@@ -124,47 +110,40 @@ class LocalStorage:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            deadline = time.monotonic() + timeout
-            delay = 0.002
-            while True:
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    break
-                except OSError as e:
-                    if e.errno not in (errno.EAGAIN, errno.EACCES):
-                        raise GoalbankError(f"cannot lock {path}: {e}") from e
-                if time.monotonic() >= deadline:
-                    raise LockTimeoutError(
-                        f"timed out after {timeout:.0f}s waiting for the lock {path} "
-                        f"(held by {_holder(path)})",
-                        hint="another goalbank writer is busy on this task; wait and retry, or raise "
-                        "GOALBANK_LOCK_TIMEOUT. Locks of dead processes are released by the OS, so a "
-                        "lock that outlives its holder means this filesystem lacks flock support",
-                    )
-                time.sleep(delay)
-                delay = min(delay * 2, 0.05)
+            _flock_until(fd, path, timeout)
             os.ftruncate(fd, 0)
-            os.pwrite(fd, _holder_record(), 0)
+            os.pwrite(fd, holder_record(), 0)
             yield
         finally:
             os.close(fd)  # closing the descriptor releases the flock
 
 
-def _holder_record() -> bytes:
-    return json.dumps(
-        {
-            "pid": os.getpid(),
-            "host": socket.gethostname(),
-            "since": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        }
-    ).encode()
+def _flock_until(fd: int, path: Path, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    delay = 0.002
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return
+        except OSError as e:
+            if e.errno not in (errno.EAGAIN, errno.EACCES):
+                raise GoalbankError(f"cannot lock {path}: {e}") from e
+        if time.monotonic() >= deadline:
+            raise lock_timeout_error(
+                timeout,
+                str(path),
+                _holder(path),
+                "Locks of dead processes are released by the OS, so a lock that outlives its "
+                "holder means this filesystem lacks flock support",
+            )
+        time.sleep(delay)
+        delay = min(delay * 2, 0.05)
 
 
 def _holder(path: Path) -> str:
     try:
-        info = json.loads(path.read_text() or "{}")
-        return f"pid {info['pid']} on {info['host']} since {info['since']}"
-    except (OSError, ValueError, KeyError):
+        return describe_holder(path.read_bytes())
+    except OSError:
         return "an unknown process"
 
 

@@ -1,10 +1,9 @@
-"""A Ray-backed EnvPool: environments live in Ray actors, as in MineStudio's own inference.
+"""Environments in Ray actors, as in MineStudio's own inference (one Java process per Minecraft).
 
-Each actor holds a group of environments (Minecraft instances are heavy: one Java process
-each) and steps them together; the pool sends every actor its slice of the batch and waits for
-all of them, so an episode's trajectory is the same as in-process or in worker processes (the
-per-episode RNGs live with the policy, not the environments). Works against a local Ray
-(started on demand) or a cluster the caller has already joined with `ray.init(address=...)`.
+Each actor holds a group of environments and steps them together; the pool sends every actor
+its slice of the batch and waits for all of them, so an episode's trajectory is the same as
+in-process or in worker processes (the per-episode RNGs live with the policy, not the envs).
+Works against a local Ray (started on demand) or a cluster joined with `ray.init(address=...)`.
 """
 
 from __future__ import annotations
@@ -12,17 +11,21 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
 from goalbank.errors import MissingDependencyError
+from goalbank.pools.steps import (
+    EnvFactory,
+    StepParts,
+    close_envs,
+    merge_step_parts,
+    split_slots,
+    step_envs,
+    step_parts,
+)
 from goalbank.protocol import StepResult
-from goalbank.rollout import _step_all, merge_steps
-
-EnvFactory = Any
 
 
-class _EnvGroup:
-    """One actor's environments (plain class; wrapped with ray.remote at pool creation)."""
+class EnvGroup:
+    """One actor's environments (a plain class; wrapped with ray.remote when the pool starts)."""
 
     def __init__(self, make_env: EnvFactory, n: int) -> None:
         self.envs = [make_env() for _ in range(n)]
@@ -30,13 +33,11 @@ class _EnvGroup:
     def reset(self, slot: int, seed: int) -> Any:
         return self.envs[slot].reset(seed=seed)[0]
 
-    def step(self, actions: list[Any]) -> tuple[list[Any], np.ndarray, np.ndarray, np.ndarray, list[dict]]:
-        r = _step_all(self.envs, actions)
-        return r.obs, r.rewards, r.terminated, r.truncated, r.infos
+    def step(self, actions: list[Any]) -> StepParts:
+        return step_parts(step_envs(self.envs, actions))
 
     def close(self) -> None:
-        for e in self.envs:
-            getattr(e, "close", lambda: None)()
+        close_envs(self.envs)
 
 
 class RayEnvPool:
@@ -52,10 +53,9 @@ class RayEnvPool:
         self._ray = ray
         if not ray.is_initialized():
             ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False)
-        workers = max(1, min(workers, num_envs))
-        self._sizes = [num_envs // workers + (1 if i < num_envs % workers else 0) for i in range(workers)]
+        self._sizes = split_slots(num_envs, workers)
         self._slots = [(w, j) for w, k in enumerate(self._sizes) for j in range(k)]
-        actor = ray.remote(num_cpus=num_cpus)(_EnvGroup)
+        actor = ray.remote(num_cpus=num_cpus)(EnvGroup)
         self._actors = [actor.remote(make_env, k) for k in self._sizes]
 
     @property
@@ -71,7 +71,7 @@ class RayEnvPool:
         for actor, k in zip(self._actors, self._sizes, strict=True):
             futures.append(actor.step.remote(list(actions[start : start + k])))
             start += k
-        return merge_steps(self._ray.get(futures))
+        return merge_step_parts(self._ray.get(futures))
 
     def close(self) -> None:
         for a in self._actors:

@@ -1,0 +1,11 @@
+"""Storage backends for the bank, behind one narrow `Storage` protocol (see `base`).
+
+`LocalStorage` is a directory (the default); `MemoryStorage` lives in one process and proves
+that the bank needs nothing but the protocol.
+"""
+
+from goalbank.bank.storage.base import AlreadyExists, Storage
+from goalbank.bank.storage.local import LocalStorage
+from goalbank.bank.storage.memory import MemoryStorage
+
+__all__ = ["AlreadyExists", "LocalStorage", "MemoryStorage", "Storage"]

@@ -1,0 +1,97 @@
+"""A tuning run's report: every iteration against the prompt on paired seeds, and its figure."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from goalbank.evaluate import SplitResult
+from goalbank.stats import paired_diff_ci, paired_test
+
+
+@dataclass
+class TuneReport:
+    task: str
+    adapter: str
+    run_dir: str
+    prompt_version: int | None = None
+    baseline: dict[str, SplitResult] = field(default_factory=dict)
+    iterations: list[dict[str, Any]] = field(default_factory=list)
+    evals: list[dict[str, SplitResult]] = field(default_factory=list)
+    preflight: dict[str, Any] = field(default_factory=dict)
+    tagged: str | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def comparison(self, split: str) -> list[dict[str, Any]]:
+        """Each iteration against the prompt on paired seeds: mean, CI, paired difference."""
+        base = self.baseline[split]
+        rows = [{"stage": "prompt", "estimate": base.estimate, "diff": None, "p": None}]
+        for i, ev in enumerate(self.evals, start=1):
+            r = ev[split]
+            rows.append(
+                {
+                    "stage": f"iter {i}",
+                    "estimate": r.estimate,
+                    "diff": paired_diff_ci(r.values, base.values),
+                    "p": paired_test(r.values, base.values),
+                }
+            )
+        return rows
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "task": self.task,
+            "adapter": self.adapter,
+            "run_dir": self.run_dir,
+            "prompt_version": self.prompt_version,
+            "preflight": self.preflight,
+            "tagged": self.tagged,
+            "notes": self.notes,
+            "iterations": self.iterations,
+            "comparison": {
+                s: [
+                    {
+                        "stage": r["stage"],
+                        "estimate": r["estimate"].to_dict(),
+                        "diff_vs_prompt": r["diff"].to_dict() if r["diff"] else None,
+                        "p": r["p"],
+                    }
+                    for r in self.comparison(s)
+                ]
+                for s in self.baseline
+            },
+        }
+
+
+def plot_iterations(report: TuneReport, path: Path) -> Path | None:
+    """The paper's iteration figure for one task: score per iteration, id and ood, with CIs."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for split, color in zip(report.baseline, ("black", "saddlebrown", "tab:blue", "tab:green"), strict=False):
+        rows = report.comparison(split)
+        xs = list(range(len(rows)))
+        m = [r["estimate"].mean for r in rows]
+        lo = [r["estimate"].mean - r["estimate"].lo for r in rows]
+        hi = [r["estimate"].hi - r["estimate"].mean for r in rows]
+        ax.errorbar(xs, m, yerr=[lo, hi], marker="o", capsize=3, color=color, label=split)
+    ax.set_xticks(
+        range(len(report.evals) + 1), ["prompt", *[f"it {i}" for i in range(1, len(report.evals) + 1)]]
+    )
+    ax.set_title(f"PGT on {report.task}")
+    ax.set_ylabel("score (95% CI)")
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+__all__ = ["TuneReport", "plot_iterations"]
