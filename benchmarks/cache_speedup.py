@@ -48,19 +48,7 @@ from torch import nn
 from goalbank.protocol import Trajectory, TrajectoryBatch
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "cache_speedup.json"
-TUTORIAL = {  # minestudio/tutorials/offline/3_pretrain_groots/groot_config.yaml (as minecraft_cache.py)
-    "backbone": "vit_base_patch32_clip_224.openai",
-    "hiddim": 1024,
-    "freeze_backbone": True,
-    "video_encoder_kwargs": {
-        "num_spatial_layers": 2,
-        "num_temporal_layers": 4,
-        "num_heads": 8,
-        "dropout": 0.1,
-    },
-    "image_encoder_kwargs": {"num_layers": 2, "num_heads": 8, "dropout": 0.1},
-    "decoder_kwargs": {"num_layers": 4, "timesteps": 128, "mem_len": 128},
-}
+from minecraft_cache import TUTORIAL  # noqa: E402 (benchmarks/ is on sys.path when run as a script)
 
 Loss = Callable[[torch.Tensor], torch.Tensor]
 

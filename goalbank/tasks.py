@@ -275,10 +275,18 @@ def _prompt_record(d: dict[str, Any], path: Path, c: _Checker) -> tuple[dict[str
         rec = {"kind": "video", "path": video_path, "video": video_path}
     else:
         raise c.fail("prompt", "needs `text` or `video`", 'e.g. text = "collect the blue cube"')
-    unknown = set(prompt) - {"text", "video", "canonical"}
+    unknown = set(prompt) - {"text", "video", "canonical", "paraphrases"}
     if unknown:
-        raise c.fail(f"prompt.{sorted(unknown)[0]}", "is not a known field", "allowed: text, video, canonical")
+        raise c.fail(
+            f"prompt.{sorted(unknown)[0]}", "is not a known field", "allowed: text, video, canonical, paraphrases"
+        )
     canonical = c.get(prompt, "canonical", str, "prompt.", "the training-grammar phrase, if known", default=None)
+    paraphrases = c.get(prompt, "paraphrases", list, "prompt.", 'a list of strings, e.g. ["grab the gold key"]',
+                        default=[])
+    if not all(isinstance(x, str) and x.strip() for x in paraphrases):
+        raise c.fail("prompt.paraphrases", "must hold non-empty strings", 'e.g. paraphrases = ["grab the gold key"]')
+    if paraphrases:
+        rec["paraphrases"] = list(paraphrases)
     return rec, canonical
 
 
