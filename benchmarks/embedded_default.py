@@ -232,10 +232,13 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="1 task, 1 seed, 200 episodes, 1 iteration")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "embedded_default")
     args = ap.parse_args()
-    overrides: dict[str, Any] = {}
+    # the protocol these committed results were made with: the paper's fixed 3 iterations from the
+    # prompt, every iteration on all eval episodes (benchmarks/prompt_rescue.py runs the defaults)
+    overrides: dict[str, Any] = {"stop_rule": "fixed", "iterations": 3, "start_from": "prompt",
+                                 "min_winners": 0, "max_epochs": 0, "intermediate_eval_episodes": args.episodes}
     if args.quick:
         args.tasks, args.seeds, args.episodes, args.no_robustness = args.tasks[:1], [0], 200, True
-        overrides = {"iterations": 1}
+        overrides = {**overrides, "iterations": 1, "intermediate_eval_episodes": 200}
     console = Console(stderr=True)
     t0 = time.perf_counter()
     results = [run_one(t, s, args.episodes, overrides, console) for t in args.tasks for s in args.seeds]

@@ -32,12 +32,16 @@ def parse_options(items: list[str] | None) -> dict[str, Any]:
 
 
 def summary_table(report: Any) -> Table:
+    """Prompt and each iteration, per split: score, paired difference to the prompt, version.
+
+    An iteration that kept its reference goal shows its outcome instead of a version; earlier
+    iterations are evaluated on fewer episodes (the `n` column) than the final one."""
     table = Table(title=f"PGT on {report.task}: before / after (95% CI, paired seeds)")
-    for col in ("split", "stage", "score", "95% CI", "vs prompt", "diff 95% CI", "p", "version"):
+    for col in ("split", "stage", "n", "score", "95% CI", "vs prompt", "diff 95% CI", "p", "version"):
         table.add_column(col)
     versions = [
-        "v" + str(report.prompt_version) if report.prompt_version else "-",
-        *[f"v{it['version']}" for it in report.iterations],
+        f"v{report.prompt_version}" if report.prompt_version else "-",
+        *[f"v{it['version']}" if it.get("version") else it.get("outcome", "-") for it in report.iterations],
     ]
     for split in report.baseline:
         for row, version in zip(report.comparison(split), versions, strict=False):
@@ -45,6 +49,7 @@ def summary_table(report: Any) -> Table:
             table.add_row(
                 split,
                 row["stage"],
+                str(row.get("episodes", e.n)),
                 f"{e.mean:.3f}",
                 f"[{e.lo:.3f}, {e.hi:.3f}]",
                 "-" if d is None else f"{d.mean:+.3f}",
@@ -61,7 +66,29 @@ def register(app: typer.Typer) -> None:
         task: Annotated[
             str, typer.Argument(help="Task name (see `goalbank tasks`) or path to a task .toml.")
         ],
-        iterations: Annotated[int | None, typer.Option(help="PGT iterations (paper: up to 3).")] = None,
+        iterations: Annotated[
+            int | None, typer.Option(help="At most this many iterations (the iteration budget; the paper ran 3).")
+        ] = None,
+        stop_rule: Annotated[
+            str | None,
+            typer.Option(
+                help="significance: stop when an iteration's gain on fresh validation seeds is not "
+                "significant (default) | fixed: run all --iterations, as the paper did."
+            ),
+        ] = None,
+        max_rollouts: Annotated[
+            int | None, typer.Option(help="Rollout budget: training rollouts over all iterations.")
+        ] = None,
+        max_seconds: Annotated[
+            float | None, typer.Option(help="Time budget: no new iteration starts after this many seconds.")
+        ] = None,
+        start_from: Annotated[
+            str | None,
+            typer.Option(
+                help="best: start from the best of the prompt, its paraphrases, related bank goals and the "
+                "canonical phrase on validation seeds (default) | prompt: start from the prompt."
+            ),
+        ] = None,
         rollouts: Annotated[int | None, typer.Option(help="Rollouts per iteration (N).")] = None,
         pairs: Annotated[int | None, typer.Option("--pairs", "-S", help="Pairs per iteration (S).")] = None,
         pair_mode: Annotated[
@@ -126,7 +153,8 @@ def register(app: typer.Typer) -> None:
         gb = open_bank(bank)
         adapter = family.build_adapter(spec, parse_options(adapter_option))
         overrides = {
-            "iterations": iterations, "rollouts": rollouts, "pairs": pairs, "pair_mode": pair_mode,
+            "iterations": iterations, "stop_rule": stop_rule, "max_rollouts": max_rollouts,
+            "max_seconds": max_seconds, "start_from": start_from, "rollouts": rollouts, "pairs": pairs, "pair_mode": pair_mode,
             "loss": loss, "beta": beta, "lr": lr, "epochs": epochs, "eval_episodes": eval_episodes,
             "envs": envs, "workers": workers, "pool": pool, "seed": seed,
         }
@@ -173,7 +201,8 @@ def print_report(report: Any, plot: Path | None, json_out: bool) -> None:
         return print_json({**report.to_dict(), "plot": str(png) if png else None})
     console.print(summary_table(report))
     for note in report.notes:
-        console.print(f"[yellow]note:[/] {note}")
+        if not note.startswith("pre-flight:"):  # printed once, when the run began
+            console.print(f"[yellow]note:[/] {note}")
     console.print(f"run: {report.run_dir}" + (f"   figure: {png}" if png else ""))
     return None
 

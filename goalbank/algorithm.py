@@ -1,10 +1,15 @@
 """Algorithm 1 of the paper for one task, as a short orchestration of goalbank.stages.
 
-Each iteration rolls out with g_ref = the previous goal on fresh training seeds, pairs the
-rollouts, optimises the goal alone, keeps a checkpoint and gates it on validation seeds,
-evaluates it on the task's held-out seeds (paired across iterations) and stores it in the bank
-with its lineage, config, metrics and data provenance. The prompt's own goal is stored first
-(method "prompt"), so every later evaluation can compare against it.
+Before iteration 1 the run may start from a better goal than the prompt (goalbank.start_point).
+Each iteration rolls out with g_ref = the previous goal on fresh training seeds (more of them
+while successes are rare), pairs the rollouts, optimises the goal alone (longer while validation
+keeps preferring the last step), keeps a checkpoint and gates it on validation seeds. The loop
+goes on while the last iteration's gain on fresh validation seeds is significant, within a
+budget of iterations, rollouts and wall time (`stop_rule="fixed"` runs a fixed count).
+
+Then every accepted goal is evaluated on the task's held-out seeds (the final one on the full
+`eval_episodes`, earlier ones on fewer) and stored with its lineage, config, metrics and data
+provenance; the prompt's own goal is stored first (method "prompt") as the baseline.
 
 A run lives in a folder keyed by its inputs (goalbank.run_folder); re-running the same command
 after an interruption resumes: finished episodes and finished iterations are not redone.
@@ -13,6 +18,7 @@ after an interruption resumes: finished episodes and finished iterations are not
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -22,7 +28,7 @@ import torch
 from goalbank.config import TuneConfig
 from goalbank.errors import IncompatibleGoalError, NoPreferenceSignalError
 from goalbank.evaluate import SplitResult
-from goalbank.preflight import goal_effect, preflight_warning
+from goalbank.preflight import goal_effect, preflight_message
 from goalbank.protocol import PolicyAdapter
 from goalbank.records import goal_sha256
 from goalbank.report import TuneReport
@@ -31,17 +37,17 @@ from goalbank.stages import (
     RankedPairs,
     TuningContext,
     ValidationScores,
-    collect_stage,
+    collect_iteration,
     evaluate_stage,
+    gain_test,
     goal_label,
-    iteration_seeds,
     open_rollout_set,
-    optimise_stage,
+    optimise_select_gate,
     pair_stage,
-    select_and_gate,
     split_metrics,
     store_stage,
 )
+from goalbank.start_point import StartChoice, choose_start
 from goalbank.tasks import TaskSpec
 from goalbank.trainables import GoalTrainable
 
@@ -52,19 +58,14 @@ def stderr_log() -> Callable[[str], None]:
     return Console(stderr=True).print
 
 
-def check_can_tune(ctx: TuningContext, bank: Any) -> None:
-    """Everything that would make the run fail late, checked before the first rollout."""
+def check_bank_accepts(ctx: TuningContext, bank: Any) -> None:
+    """The run's goals can go into the bank: the task's family is the adapter's, and the bank's
+    adapter, goal shape and dtype for the task are this adapter's (checked before any rollout)."""
     from goalbank.registry import get_family
 
     spec, adapter = ctx.spec, ctx.adapter
     if spec.family != adapter.name:
         raise IncompatibleGoalError(f"task {spec.name} is for the {spec.family!r} adapter, not {adapter.name!r}")
-    if spec.ranking == "human":
-        raise NoPreferenceSignalError(
-            f"task {spec.name} is ranked by people, not by a reward",
-            hint="use goalbank.labelled.tune_from_labels (what `goalbank tune TASK` runs for such tasks): "
-            "it collects rollouts to label, then tunes on the labels given with --labels",
-        )
     get_family(spec.family).check_ready(spec)
     problems = bank.compatibility_problems(
         spec.name, adapter=adapter.name, goal_shape=tuple(adapter.goal_shape), dtype=adapter.goal_dtype
@@ -75,6 +76,17 @@ def check_can_tune(ctx: TuningContext, bank: Any) -> None:
             hint="a task holds goals of one adapter, shape and dtype: tune under another task name "
             "(a copy of the spec with a new `name`), or use the adapter the task already has",
         )
+
+
+def check_can_tune(ctx: TuningContext, bank: Any) -> None:
+    """Everything that would make a reward-ranked run fail late, checked before the first rollout."""
+    if ctx.spec.ranking == "human":
+        raise NoPreferenceSignalError(
+            f"task {ctx.spec.name} is ranked by people, not by a reward",
+            hint="use goalbank.labelled.tune_from_labels (what `goalbank tune TASK` runs for such tasks): "
+            "it collects rollouts to label, then tunes on the labels given with --labels",
+        )
+    check_bank_accepts(ctx, bank)
 
 
 def start_goal(spec: TaskSpec, adapter: PolicyAdapter, bank: Any, start: str | None) -> tuple[torch.Tensor, int | None]:
@@ -116,38 +128,106 @@ def store_prompt_goal(bank: Any, ctx: TuningContext, goal: torch.Tensor, baselin
 class IterationResult:
     record: dict[str, Any]  # what result.json holds
     goal: torch.Tensor  # the goal after the iteration (g_ref of the next)
-    evals: dict[str, SplitResult] | None  # None when the goal did not change
-    provenance: dict[str, Any] | None = None  # how an accepted goal was made, stored with it
+
+    @property
+    def accepted(self) -> bool:
+        return self.record.get("outcome") == "accepted"
 
 
-def run_iteration(ctx: TuningContext, g_ref: torch.Tensor, label: str, it: int, folder: IterationFolder,
-                  val: ValidationScores) -> IterationResult:
-    """One PGT iteration up to storing: collect -> pair -> optimise -> select and gate -> evaluate."""
+def run_iteration(ctx: TuningContext, g_ref: torch.Tensor, label: str, it: int, seed_offset: int,
+                  folder: IterationFolder, val: ValidationScores, fresh: ValidationScores) -> IterationResult:
+    """One PGT iteration: collect -> pair -> optimise -> select and gate -> test its gain."""
     cfg, salt = ctx.cfg, f"train-{ctx.cfg.seed}-{it}"
     out = open_rollout_set(ctx, folder.rollouts_dir, g_ref, label, salt)
-    collected = collect_stage(ctx, g_ref, iteration_seeds(ctx, it), label=label, salt=salt, out=out)
+    collected = collect_iteration(ctx, g_ref, seed_offset, label=label, salt=salt, out=out)
+    trajs = collected.trajectories
+    record: dict[str, Any] = {"iteration": it, "version": None, "n_rollouts": len(trajs), "n_success": sum(t.success for t in trajs),
+                              "rollout_dir": str(out.root), "train_seeds": [collected.seeds[0], collected.seeds[-1]]}
+    if cfg.pair_mode == "success" and record["n_success"] == len(trajs):
+        msg = f"iteration {it}: all {len(trajs)} rollouts succeeded; nothing to prefer, the goal is kept"
+        ctx.log(msg)
+        return IterationResult({**record, "outcome": "all_succeeded", "note": msg}, g_ref)
     pairs = pair_stage(RankedPairs(cfg.pair_mode, cfg.pairs), collected, seed=cfg.seed * 1000 + it)
-    folder.write("pairs.json", {**pairs.to_dict(), "ids": [t.id for t in collected.trajectories]})
+    folder.write("pairs.json", {**pairs.to_dict(), "ids": [t.id for t in trajs]})
     trainable = GoalTrainable(ctx.adapter, g_ref, cfg)
-    opt = optimise_stage(ctx, trainable, collected, pairs)
-    verdict = select_and_gate(ctx, trainable, opt, val, it)
-    n_success = sum(t.success for t in collected.trajectories)
-    record: dict[str, Any] = {
-        "iteration": it, "version": None, "gate": verdict.gate, "selection": verdict.selection,
-        "n_rollouts": len(collected.trajectories), "n_success": n_success, "pairs": len(pairs),
-        "optimize": opt.summary(), "history": opt.history,
-    }
+    opt, verdict = optimise_select_gate(ctx, trainable, collected, pairs, val, it)
+    record.update({"outcome": verdict.outcome, "gate": verdict.gate, "checkpoint_selection": verdict.selection,
+                   "pairs": len(pairs), "pair_mode": pairs.mode, "optimize": opt.summary(), "history": opt.history})
     if not verdict.accepted:
         ctx.log(f"[yellow]{verdict.message}[/]")
-        return IterationResult({**record, verdict.outcome: True, "note": verdict.message}, g_ref, None)
-    evals = evaluate_stage(ctx, verdict.candidate, f"iter {it}")
-    provenance = {
-        "validation": verdict.gate, "selection": verdict.selection, "rollout_set": out.id,
-        "rollout_dir": str(out.root), "n_rollouts": len(collected.trajectories), "n_success": n_success,
-        "pairs": len(pairs), "pair_mode": pairs.mode, "train_seeds": [collected.seeds[0], collected.seeds[-1]],
-        "optimize": opt.summary(), "run_dir": str(folder.path.parent),
-    }
-    return IterationResult({**record, "metrics": split_metrics(evals)}, verdict.candidate, evals, provenance)
+        return IterationResult({**record, "note": verdict.message}, g_ref)
+    record["gain_test"] = gain_test(trainable, verdict.candidate, fresh) if cfg.stop_rule == "significance" else None
+    return IterationResult(record, verdict.candidate)
+
+
+def budget_left(cfg: TuneConfig, started: float, rollouts_used: int, it: int) -> str | None:
+    """Why no further iteration may start (None: the budget allows one)."""
+    if it > cfg.iterations:
+        return f"the iteration budget ({cfg.iterations}) is used"
+    if cfg.max_rollouts is not None and rollouts_used + cfg.rollouts > cfg.max_rollouts:
+        return f"the rollout budget ({cfg.max_rollouts}) is used ({rollouts_used} collected)"
+    if cfg.max_seconds is not None and time.monotonic() - started > cfg.max_seconds:
+        return f"the time budget ({cfg.max_seconds:.0f} s) is used"
+    return None
+
+
+def no_gain(ctx: TuningContext, step: IterationResult) -> str | None:
+    """Why `step` brought no significant gain (None: it did, or the rule is `fixed`)."""
+    r = step.record
+    if ctx.cfg.stop_rule == "fixed":
+        return None
+    if not step.accepted:
+        return f"iteration {r['iteration']} changed nothing ({r['outcome']})"
+    t = r.get("gain_test")
+    if t is not None and not t["significant"]:
+        d = t["diff"]
+        return (f"iteration {r['iteration']}'s gain on {t['episodes']} fresh validation seeds is not significant "
+                f"({d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}], p={t['p']:.2g})")
+    return None
+
+
+def keep_going(ctx: TuningContext, steps: list[IterationResult]) -> str | None:
+    """Why the loop stops after the last step under the stop rule (None: go on): nothing left
+    to prefer, or `stop_patience` iterations in a row without a significant gain."""
+    if steps[-1].record["outcome"] == "all_succeeded":
+        return "every rollout succeeded: nothing left to prefer"
+    recent = [no_gain(ctx, s) for s in steps[-ctx.cfg.stop_patience :]]
+    if len(recent) == ctx.cfg.stop_patience and all(recent):
+        n = ctx.cfg.stop_patience
+        return recent[-1] + ("" if n == 1 else f" ({n} iterations in a row without a significant gain)")
+    return None
+
+
+def run_iterations(ctx: TuningContext, run: RunFolder, goal: torch.Tensor, report: TuneReport) -> list[IterationResult]:
+    """The outer loop: iterate while the budget lasts and the stop rule says go on."""
+    val = ValidationScores(ctx)
+    fresh = ValidationScores(ctx, offset=ctx.cfg.val_episodes, n=ctx.cfg.stop_episodes)
+    steps: list[IterationResult] = []
+    started, used, label = time.monotonic(), 0, goal_label(ctx.spec.name, None, goal)
+    for it in range(1, ctx.cfg.iterations + 2):
+        if (why := budget_left(ctx.cfg, started, used, it)) is not None:
+            report.stopped = why
+            break
+        folder = run.iteration(it)
+        if (done := folder.result()) is not None:  # resume: this iteration finished before
+            step = IterationResult(done, folder.goal())
+        else:
+            try:
+                step = run_iteration(ctx, goal, label, it, used, folder, val, fresh)
+            except NoPreferenceSignalError as e:
+                if it == 1:
+                    raise
+                report.stopped = f"stopped before iteration {it}: {e.message}"
+                break
+            folder.finish(step.record, step.goal)
+            ctx.log(iteration_line(step.record))
+        steps.append(step)
+        used += step.record["n_rollouts"]
+        goal, label = step.goal, f"{ctx.spec.name} after iteration {it}"
+        if (why := keep_going(ctx, steps)) is not None:
+            report.stopped = why
+            break
+    return steps
 
 
 def tune(
@@ -163,45 +243,117 @@ def tune(
     progress: Any = None,
     log: Callable[[str], None] | None = None,
 ) -> TuneReport:
-    """Run PGT iterations for `spec` and store every goal in `bank` (see the module docstring)."""
+    """Run PGT for `spec` and store every accepted goal in `bank` (see the module docstring)."""
     ctx = TuningContext(spec, adapter, cfg, progress, log or stderr_log())
     check_can_tune(ctx, bank)
     g0, parent = start_goal(spec, adapter, bank, start)
     run = open_run(ctx, bank, g0, start, run_dir, runs_root_dir)
     report = TuneReport(task=spec.name, adapter=adapter.name, run_dir=str(run.path))
-    report.baseline = evaluate_stage(ctx, g0, "prompt" if start is None else start)
+    report.baseline = cached_evaluation(ctx, run, "baseline", g0, "prompt" if start is None else start)
+    first = g0
     if start is None:
-        report.preflight = goal_effect(ctx, g0, report.baseline["id"])
-        if (warning := preflight_warning(report.preflight)) is not None:
-            report.notes.append(warning)
-            ctx.log(f"[yellow]warning:[/] {warning}")
-    goal, val = g0, ValidationScores(ctx)
-    for it in range(1, cfg.iterations + 1):
-        folder = run.iteration(it)
-        step = resumed_iteration(ctx, folder, it)
-        if step is None:
-            label = goal_label(spec.name, parent, goal)
-            if (step := iteration_or_stop(ctx, goal, label, it, folder, val, report)) is None:
-                break
-            if start is None and report.prompt_version is None:  # the baseline version, stored once
-                report.prompt_version = parent = store_prompt_goal(bank, ctx, g0, report.baseline)
-            if step.provenance is not None:
-                step.record["version"] = store_stage(bank, ctx, step.goal, method=f"pgt-{cfg.loss}",
-                                                     metrics=step.record["metrics"], parent=parent, iteration=it,
-                                                     provenance=step.provenance)
-                ctx.log(stored_line(spec.name, step.record, step.evals or {}))
-            folder.finish({**step.record, "prompt_version": report.prompt_version}, step.goal)
-        report.prompt_version = report.prompt_version or step.record.get("prompt_version")
-        report.iterations.append(step.record)
-        report.evals.append(step.evals or (report.evals[-1] if report.evals else report.baseline))
+        report.preflight = cached(run, "preflight.json", lambda: goal_effect(ctx, g0, report.baseline["id"]))
+        if (message := preflight_message(report.preflight)) is not None:
+            report.notes.append(message)
+            ctx.log(f"[yellow]{message}[/]")
+        choice = cached_start(ctx, bank, run, g0)
+        report.start, first = choice.to_dict(), choice.goal
+        if choice.source != "prompt":
+            ctx.log(f"starting from {choice.label}: {choice.evidence_line()}")
+    steps = run_iterations(ctx, run, first, report)
+    for step in steps:
         report.notes += [step.record["note"]] if step.record.get("note") else []
-        goal, parent = step.goal, step.record["version"] if step.record["version"] is not None else parent
+    if report.stopped:
+        report.notes.append(f"stopped: {report.stopped}")
+    if start is None:  # the baseline version, whatever the iterations decided
+        report.prompt_version = parent = store_prompt_goal(bank, ctx, g0, report.baseline)
+    store_accepted(bank, ctx, run, report, steps, parent)
     if tag is not None:
         from goalbank.tagging import tag_if_better
 
         report.tagged = tag_if_better(bank, spec.name, report, tag, ctx.log)
     run.write("report.json", report.to_dict())
     return report
+
+
+def store_accepted(bank: Any, ctx: TuningContext, run: RunFolder, report: TuneReport,
+                   steps: list[IterationResult], parent: int | None) -> None:
+    """Evaluate each accepted goal on the held-out seeds (the last on all `eval_episodes`) and
+    store it; fills the report's per-iteration rows. Resumable and idempotent per iteration."""
+    accepted = [s for s in steps if s.accepted]
+    evals: dict[str, SplitResult] = report.baseline
+    for step in steps:
+        r = step.record
+        r["prompt_version"] = report.prompt_version
+        if step.accepted:
+            final = step is accepted[-1]
+            n = ctx.cfg.eval_episodes if final else min(ctx.cfg.intermediate_eval_episodes, ctx.cfg.eval_episodes)
+            folder = run.iteration(r["iteration"])
+            evals = cached_evaluation(ctx, folder, "eval", step.goal, f"iter {r['iteration']}", episodes=n)
+            r["metrics"] = split_metrics(evals)
+            r["version"] = parent = store_iteration(bank, ctx, run, step, parent, report.start)
+            ctx.log(stored_line(ctx.spec.name, r, evals))
+        report.iterations.append(r)
+        report.evals.append(evals)
+
+
+def store_iteration(bank: Any, ctx: TuningContext, run: RunFolder, step: IterationResult,
+                    parent: int | None, start: dict[str, Any]) -> int:
+    """Put an accepted iteration's goal, unless this run already did (a re-run after a kill
+    between the put and its record finds its own version by run, iteration and tensor hash)."""
+    r, cfg = step.record, ctx.cfg
+    own = own_version(bank, ctx.spec.name, str(run.path), r["iteration"], step.goal)
+    if own is not None:
+        return own
+    provenance = {
+        "validation": r.get("gate"), "checkpoint_selection": r.get("checkpoint_selection"), "gain_test": r.get("gain_test"),
+        "start": start, "rollout_dir": r["rollout_dir"], "n_rollouts": r["n_rollouts"], "n_success": r["n_success"],
+        "pairs": r["pairs"], "pair_mode": r["pair_mode"], "train_seeds": r["train_seeds"],
+        "optimize": r["optimize"], "run_dir": str(run.path), "iteration": r["iteration"],
+    }
+    return store_stage(bank, ctx, step.goal, method=f"pgt-{cfg.loss}", metrics=r["metrics"], parent=parent,
+                       iteration=r["iteration"], provenance=provenance)
+
+
+def own_version(bank: Any, task: str, run_dir: str, iteration: int, goal: torch.Tensor) -> int | None:
+    from goalbank.bank.store import tensors_sha256
+
+    if not bank.has_task(task):
+        return None
+    sha = tensors_sha256({"goal": goal.detach().cpu().contiguous()})
+    for info in reversed(bank.infos(task)):
+        p = info.meta.provenance or {}
+        if p.get("run_dir") == run_dir and p.get("iteration") == iteration and info.meta.tensor_sha256 == sha:
+            return info.meta.version
+    return None
+
+
+def cached(run: Any, name: str, compute: Callable[[], Any]) -> Any:
+    """A JSON result kept in the run folder: computed once, read back on a re-run."""
+    if (found := run.read(name)) is not None:
+        return found
+    value = compute()
+    run.write(name, value)
+    return value
+
+
+def cached_evaluation(ctx: TuningContext, folder: Any, name: str, goal: torch.Tensor, label: str,
+                      episodes: int | None = None) -> dict[str, SplitResult]:
+    """Held-out results of `goal`, kept in the folder (per-episode values included)."""
+    records = cached(folder, f"{name}.json", lambda: split_metrics(evaluate_stage(ctx, goal, label, episodes=episodes)))
+    return {s: SplitResult.from_record(s, rec) for s, rec in records.items()}
+
+
+def cached_start(ctx: TuningContext, bank: Any, run: RunFolder, prompt_goal: torch.Tensor) -> StartChoice:
+    """The starting point, chosen once per run (its goal kept beside its evidence)."""
+    found = run.read("start.json")
+    if found is not None:
+        return StartChoice(run.read_tensor("start"), found["source"], found["label"],
+                           {k: v for k, v in found.items() if k not in ("source", "label")})
+    choice = choose_start(ctx, bank, prompt_goal)
+    run.write_tensor("start", choice.goal)
+    run.write("start.json", choice.to_dict())
+    return choice
 
 
 def open_run(ctx: TuningContext, bank: Any, g0: torch.Tensor, start: str | None,
@@ -214,28 +366,15 @@ def open_run(ctx: TuningContext, bank: Any, g0: torch.Tensor, start: str | None,
     return run
 
 
-def resumed_iteration(ctx: TuningContext, folder: IterationFolder, it: int) -> IterationResult | None:
-    """A finished iteration read back from its folder (its goal re-evaluated, never re-tuned)."""
-    record = folder.result()
-    if record is None:
-        return None
-    goal = folder.goal()
-    evals = evaluate_stage(ctx, goal, f"iter {it}") if record.get("version") is not None else None
-    return IterationResult(record, goal, evals)
-
-
-def iteration_or_stop(ctx: TuningContext, goal: torch.Tensor, label: str, it: int, folder: IterationFolder,
-                      val: ValidationScores, report: TuneReport) -> IterationResult | None:
-    """Run iteration `it`; None when there is nothing left to prefer (after the first iteration)."""
-    try:
-        return run_iteration(ctx, goal, label, it, folder, val)
-    except NoPreferenceSignalError as e:
-        if it == 1:
-            raise
-        msg = f"stopped before iteration {it}: {e.message}"
-        report.notes.append(msg)
-        ctx.log(f"[yellow]{msg}[/]")
-        return None
+def iteration_line(r: dict[str, Any]) -> str:
+    """One line per finished iteration, as it finishes (the held-out evaluation comes at the end)."""
+    line = f"iteration {r['iteration']}: {r['outcome']}, {r['n_success']}/{r['n_rollouts']} rollouts succeeded"
+    if "optimize" in r:
+        line += f", kept epoch {r['optimize']['best_epoch']} of {r['optimize']['epochs_run']}"
+    if t := r.get("gain_test"):
+        d = t["diff"]
+        line += f", validation gain {d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}] ({t['reference']:.3f} -> {t['candidate']:.3f})"
+    return line
 
 
 def stored_line(task: str, record: dict[str, Any], evals: dict[str, SplitResult]) -> str:
@@ -247,4 +386,4 @@ def stored_line(task: str, record: dict[str, Any], evals: dict[str, SplitResult]
     return f"iter {record['iteration']}: stored {task}:v{record['version']} {scores}  (kept epoch {o['best_epoch']}; {why})"
 
 
-__all__ = ["check_can_tune", "run_iteration", "start_goal", "store_prompt_goal", "tune"]
+__all__ = ["check_bank_accepts", "check_can_tune", "run_iteration", "start_goal", "store_prompt_goal", "tune"]

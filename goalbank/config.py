@@ -23,6 +23,8 @@ LOSS_NAMES: tuple[str, ...] = ("dpo", "ipo", "slic", "bc")
 PAIR_MODES: tuple[str, ...] = ("success", "top_bottom")
 CHECKPOINT_SELECTS: tuple[str, ...] = ("heldout_loss", "validation")
 POOL_KINDS: tuple[str, ...] = ("process", "ray")
+STOP_RULES: tuple[str, ...] = ("significance", "fixed")
+START_SOURCES: tuple[str, ...] = ("paraphrases", "bank", "canonical")
 
 #: tau = beta * IPO_TAU_PER_BETA puts IPO's minimiser h* = 1/(2 tau) at DPO's quadratic-approximation
 #: minimiser h* = 2/beta (paper, eq. dpo_ipo_scaling): switching dpo -> ipo keeps the target margin.
@@ -95,11 +97,23 @@ class LossConfig:
 
 @dataclass
 class TuneConfig:
-    """Tuner options. Defaults are the paper's (Adam, lr 1e-2, beta 0.6, full batch, 3
-    iterations); adapters and task specs override what suits them."""
+    """Tuner options. The optimiser's defaults are the paper's (Adam, lr 1e-2, beta 0.6, full
+    batch); the outer loop iterates while its last gain on fresh validation seeds is significant,
+    within a budget (`stop_rule="fixed"`, `iterations=3` is the paper's fixed schedule).
+    Adapters and task specs override what suits them."""
 
-    iterations: int = 3
-    rollouts: int = 300  # N, per iteration
+    # --- the outer loop's budget and stopping rule -------------------------------------------
+    iterations: int = 10  # at most this many iterations (the paper ran a fixed 3: stop_rule="fixed")
+    stop_rule: str = "significance"  # keep going while the last gain is significant | "fixed"
+    stop_alpha: float = 0.05  # the significance level of that test
+    stop_patience: int = 2  # stop after this many iterations in a row without a significant gain
+    stop_episodes: int = 300  # fresh validation seeds for the stop test (after the selection seeds)
+    max_rollouts: int | None = None  # total training rollouts over all iterations (None: no limit)
+    max_seconds: float | None = None  # wall time; no new iteration starts after it (None: no limit)
+    # --- one iteration ------------------------------------------------------------------------
+    rollouts: int = 300  # N, per iteration (a block; more blocks while winners are rare)
+    min_winners: int = 0  # collect blocks of N until this many successes...
+    max_iteration_rollouts: int = 2000  # ...or this many rollouts in the iteration
     pairs: int = 50  # S
     pair_mode: str = "success"  # "success" (winners sampled among successes) | "top_bottom" (paper)
     loss: str = "dpo"  # dpo | ipo | slic | bc
@@ -110,6 +124,9 @@ class TuneConfig:
     length_normalize: bool = False
     lr: float = 1e-2
     epochs: int = 50
+    # more steps on validation evidence: while the validation-best checkpoint is the last one,
+    # optimise another `epochs` block, up to this many epochs in all (0: never extend)
+    max_epochs: int = 0
     holdout: float = 0.2  # share of pairs held out to pick the best goal
     # "heldout_loss" (official code: best held-out pair loss) | "validation" (rollouts on val seeds)
     checkpoint_select: str = "heldout_loss"
@@ -119,8 +136,14 @@ class TuneConfig:
     trust_region: float | None = None  # max ||g - g_ref|| / ||g_ref||
     project: bool = False  # map g back with adapter.project_goal after every step
     logp_batch: int = 256  # trajectories per log-prob chunk (length-bucketed); gradients accumulate
-    eval_episodes: int = 500
+    eval_episodes: int = 500  # held-out episodes per split for the final goal (paired seeds)
+    intermediate_eval_episodes: int = 200  # ...and for the goals of earlier iterations
     val_episodes: int = 200  # validation seeds (from the training range) that gate each iteration
+    # --- the starting point -------------------------------------------------------------------
+    start_from: str = "best"  # "best": the best of the prompt and the candidates below | "prompt"
+    start_sources: tuple[str, ...] = START_SOURCES  # paraphrases, related bank goals, canonical
+    start_episodes: int = 200  # validation episodes per start candidate
+    start_max_bank_goals: int = 8  # related goals from the bank considered at most
     preflight_episodes: int = 200
     envs: int = 32
     workers: int = 0
@@ -152,13 +175,34 @@ class TuneConfig:
             )
         if self.pair_mode not in PAIR_MODES:
             problems.append(f"pair_mode must be one of {', '.join(PAIR_MODES)}, not {self.pair_mode!r}")
+        if self.stop_rule not in STOP_RULES:
+            problems.append(f"stop_rule must be one of {', '.join(STOP_RULES)}, not {self.stop_rule!r}")
+        if self.start_from not in ("best", "prompt"):
+            problems.append(f"start_from must be 'best' or 'prompt', not {self.start_from!r}")
+        self.start_sources = tuple(self.start_sources)
+        if not set(self.start_sources) <= set(START_SOURCES):
+            problems.append(f"start_sources must be among {', '.join(START_SOURCES)}, not {list(self.start_sources)}")
+        if self.stop_patience < 1:
+            problems.append(f"stop_patience must be at least 1, not {self.stop_patience}")
+        if not 0 < self.stop_alpha < 1:
+            problems.append(f"stop_alpha must be in (0, 1), not {self.stop_alpha}")
+        if self.max_epochs and self.max_epochs < self.epochs:
+            problems.append(f"max_epochs ({self.max_epochs}) must be 0 or at least epochs ({self.epochs})")
+        if self.max_iteration_rollouts < self.rollouts:
+            problems.append(f"max_iteration_rollouts ({self.max_iteration_rollouts}) must be >= rollouts ({self.rollouts})")
+        for name in ("max_rollouts", "max_seconds"):
+            v = getattr(self, name)
+            if v is not None and not (_is_finite_number(v) and v > 0):
+                problems.append(f"{name} must be a positive number or unset, not {v!r}")
         if self.pool not in POOL_KINDS:
             problems.append(f"pool must be one of {', '.join(POOL_KINDS)}, not {self.pool!r}")
         for name in ("iterations", "rollouts", "pairs", "epochs", "eval_episodes", "envs", "logp_batch"):
             if getattr(self, name) <= 0:
                 problems.append(f"{name} must be positive, not {getattr(self, name)}")
-        if self.val_episodes < 0 or self.preflight_episodes < 0 or self.workers < 0:
-            problems.append("val_episodes, preflight_episodes and workers must be >= 0")
+        for name in ("val_episodes", "preflight_episodes", "workers", "min_winners", "stop_episodes",
+                     "start_episodes", "start_max_bank_goals", "intermediate_eval_episodes"):
+            if getattr(self, name) < 0:
+                problems.append(f"{name} must be >= 0, not {getattr(self, name)}")
         if not (_is_finite_number(self.lr) and self.lr > 0):
             problems.append(f"lr must be a positive number, not {self.lr}")
         if not 0 <= self.holdout < 1:
@@ -208,6 +252,8 @@ __all__ = [
     "LOSS_NAMES",
     "PAIR_MODES",
     "POOL_KINDS",
+    "START_SOURCES",
+    "STOP_RULES",
     "LossConfig",
     "TuneConfig",
     "ipo_tau_from_beta",

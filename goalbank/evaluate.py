@@ -63,6 +63,18 @@ class SplitResult:
     lengths: np.ndarray
     metric: str = "success"
 
+    @classmethod
+    def from_record(cls, split: str, record: dict[str, Any]) -> SplitResult:
+        """A result rebuilt from what `metric_record` stored (per-episode values included), so a
+        resumed run reuses a finished evaluation instead of running it again."""
+        values = decode_values(record)
+        if values is None:
+            raise GoalbankError(f"the {split} record holds no per-episode results")
+        n, start = len(values), int(record["seed_start"])
+        return cls(split=split, seeds=list(range(start, start + n)), values=values, estimate=mean_ci(values),
+                   seed_set=record["seed_set"], lengths=np.full(n, float(record.get("mean_length", 0.0))),
+                   metric=record.get("metric", "success"))
+
     def metric_record(self) -> dict[str, Any]:
         """What the bank stores for this split (per-episode results included, for paired re-checks)."""
         e = self.estimate
@@ -82,9 +94,9 @@ class SplitResult:
         }
 
 
-def seed_set_id(spec: TaskSpec, split: str, n: int) -> str:
+def seed_set_id(spec: TaskSpec, split: str, n: int, offset: int = 0) -> str:
     s = spec.split(split)
-    return f"{spec.name}/{split}/{s.seeds.start}+{n}/{EVAL_SALT}"
+    return f"{spec.name}/{split}/{s.seeds.start + offset}+{n}/{EVAL_SALT}"
 
 
 def outcome_values(spec: TaskSpec, outcomes: list[Outcome]) -> np.ndarray:
@@ -105,9 +117,10 @@ def evaluate_goal(
     pool: str = "process",
     progress: Progress | None = None,
     label: str = "",
+    offset: int = 0,
 ) -> SplitResult:
-    """The goal on the first `episodes` seeds of `split` (salt "eval": paired across goals)."""
-    seeds = spec.split(split).seeds.seeds(episodes)
+    """The goal on `episodes` seeds of `split` from `offset` (salt "eval": paired across goals)."""
+    seeds = spec.split(split).seeds.seeds(episodes, offset=offset)
     env_pool = make_pool(env_factory(spec, split, adapter), min(envs, len(seeds)), workers, pool)
     try:
         with bar(progress, f"eval {label or spec.name} [{split}]", len(seeds)) as advance:
@@ -131,7 +144,7 @@ def evaluate_goal(
         seeds=seeds,
         values=values,
         estimate=mean_ci(values),
-        seed_set=seed_set_id(spec, split, episodes),
+        seed_set=seed_set_id(spec, split, episodes, offset),
         lengths=np.array([o.length for o in outcomes], dtype=float),
         metric=spec.metric,
     )

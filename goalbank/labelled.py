@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from goalbank.algorithm import start_goal
+from goalbank.algorithm import check_bank_accepts, start_goal
 from goalbank.config import TuneConfig
 from goalbank.errors import NoPreferenceSignalError
 from goalbank.protocol import PolicyAdapter, Trajectory
@@ -114,6 +114,7 @@ def tune_from_labels(
     The same stages as reward-ranked PGT, given labelled pairs instead of a ranking. With no
     reward there are no validation rollouts, so the held-out labelled pairs pick the goal."""
     ctx = TuningContext(spec, adapter, cfg, progress, log)
+    check_bank_accepts(ctx, bank)  # before rollouts and hours of labelling, not at `put`
     g_ref, parent = start_goal(spec, adapter, bank, start)
     label = goal_label(spec.name, parent, g_ref)
     inputs = {"spec": spec.to_dict(), "fp": adapter.fingerprint, "g": goal_sha256(g_ref), "n": cfg.rollouts}

@@ -47,18 +47,34 @@ class OptimizeResult:
     n_train_pairs: int
     n_heldout_pairs: int
     checkpoints: dict[int, Any] = field(default_factory=dict)  # epoch -> snapshot (0 = reference)
+    best_score: float = math.inf  # the held-out loss (or training loss without held-out pairs) of `best`
 
     @property
     def goal(self) -> Any:
         """The best snapshot, named for the common case of tuning a goal."""
         return self.best
 
+    def extended(self, more: OptimizeResult) -> OptimizeResult:
+        """This run followed by `more` (which continued from this run's last checkpoint)."""
+        take = more.best_score < self.best_score - 1e-9
+        return OptimizeResult(
+            best=more.best if take else self.best,
+            best_epoch=more.best_epoch if take else self.best_epoch,
+            stop_reason=more.stop_reason,
+            history=self.history + more.history[1:],  # `more`'s epoch 0 is this run's last epoch
+            n_train_pairs=self.n_train_pairs,
+            n_heldout_pairs=self.n_heldout_pairs,
+            checkpoints={**self.checkpoints, **more.checkpoints},
+            best_score=min(self.best_score, more.best_score),
+        )
+
     def summary(self) -> dict[str, Any]:
-        best = self.history[min(self.best_epoch, len(self.history) - 1)]
+        rows = {int(r["epoch"]): r for r in self.history}
+        best = rows.get(self.best_epoch, self.history[-1])
         return {
             "best_epoch": self.best_epoch,
             "stop_reason": self.stop_reason,
-            "epochs_run": len(self.history) - 1,
+            "epochs_run": int(self.history[-1]["epoch"]),
             "n_train_pairs": self.n_train_pairs,
             "n_heldout_pairs": self.n_heldout_pairs,
             **{k: v for k, v in best.items() if k != "epoch"},
@@ -125,8 +141,12 @@ def optimize(
     *,
     progress: Any = None,
     label: str = "goal",
+    first_epoch: int = 0,
 ) -> OptimizeResult:
-    """Minimise the preference loss over `trainable`, keeping the best snapshot on held-out pairs."""
+    """Minimise the preference loss over `trainable`, keeping the best snapshot on held-out pairs.
+
+    Epochs are numbered from `first_epoch` (a continuation of an earlier run from its last
+    checkpoint); the reference of the loss is always the trainable's reference."""
     if len(pairs) == 0:
         raise GoalbankError("no preference pairs to tune on", hint="collect more rollouts")
     loss_cfg = cfg.loss_config()
@@ -134,11 +154,15 @@ def optimize(
     logps = PairLogps(trainable, adapter, trajectories, pairs, cfg)
     opt = torch.optim.Adam(trainable.parameters(), lr=cfg.lr)
     history: list[dict[str, float]] = []
-    best: tuple[float, int, Any] = (math.inf, 0, trainable.reference())
+    best: tuple[float, int, Any] = (math.inf, first_epoch, trainable.reference())
     checkpoints: dict[int, Any] = {}
-    snapshot_at, stop = checkpoint_epochs(cfg), "max_epochs"
+    # evenly spaced checkpoints only serve selection by validation rollouts (a copy of every
+    # weight each, for a fine-tuning baseline): without it only the best and the last are kept
+    spaced = checkpoint_epochs(cfg) if cfg.checkpoint_select == "validation" else {0}
+    snapshot_at = {first_epoch + e for e in spaced}
+    last_epoch, stop = first_epoch + cfg.epochs, "max_epochs"
     with bar(progress, f"tune {label} ({loss_cfg.name})", cfg.epochs) as advance:
-        for epoch in range(cfg.epochs + 1):
+        for epoch in range(first_epoch, last_epoch + 1):
             opt.zero_grad(set_to_none=True)
             cur = trainable.logps(logps.lp)
             slic_ref = cur if loss_cfg.name == "slic" else None
@@ -156,7 +180,7 @@ def optimize(
                 best = (score, epoch, trainable.snapshot())
             if epoch in snapshot_at:
                 checkpoints[epoch] = trainable.snapshot()
-            if epoch == cfg.epochs:
+            if epoch == last_epoch:
                 break
             if epoch > 0 and row["logps/chosen_delta_per_step"] < -cfg.collapse_nats:
                 stop = "collapse"  # even the preferred behaviour became much less likely
@@ -172,7 +196,7 @@ def optimize(
     checkpoints.setdefault(int(history[-1]["epoch"]), trainable.snapshot())  # where an early stop left it
     checkpoints[best[1]] = best[2]
     return OptimizeResult(best[2], best[1], stop, history, len(train), len(held) if held is not None else 0,
-                          checkpoints)
+                          checkpoints, best[0])
 
 
 def optimize_goal(

@@ -13,17 +13,17 @@ one frozen policy and provides:
 * optionally `goal_independent_features(batch)`: work that does not depend on the goal (an
   observation encoder), computed once per trajectory set and passed back to `log_probs`.
 
-Environments are reached through `EnvPool`, a batch of gymnasium-style environments; the local
-implementations live in goalbank.rollout, and a Ray pool only has to implement the same four
-methods.
+Environments are reached through `EnvPool`, a batch of gymnasium-style environments; the
+implementations (in-process, worker processes, Ray actors) live in goalbank.pools.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
@@ -145,7 +145,7 @@ class PolicyAdapter(ABC):
     Class attributes:
         name: registry name, recorded with every goal.
         likelihood: "exact", or a short description of the surrogate used by `log_probs`.
-        tuning_defaults: overrides of goalbank.tuner.TuneConfig fields that suit this family
+        tuning_defaults: overrides of goalbank.config.TuneConfig fields that suit this family
             (a unit-norm text embedding needs a far smaller step than a 1024-d latent).
     """
 
@@ -275,6 +275,20 @@ class PolicyAdapter(ABC):
         Must be differentiable with respect to `goal` and must not need gradients of any
         policy parameter. Padded steps (mask False) may hold anything; the engine masks them.
         """
+
+
+def reports_build_options(factory: Callable[..., PolicyAdapter]) -> Callable[..., PolicyAdapter]:
+    """Decorate a family's `load_adapter(spec, **options)`: the adapter it returns reports the
+    options it was built with (`build_options`), however it was called, so tuning records them
+    and evaluation rebuilds the same policy."""
+
+    @functools.wraps(factory)
+    def build(spec: Any = None, **options: Any) -> PolicyAdapter:
+        adapter = factory(spec, **options)
+        adapter.build_options = dict(options)
+        return adapter
+
+    return build
 
 
 def fingerprint_modules(name: str, config: dict[str, Any], modules: Iterable[torch.nn.Module]) -> str:

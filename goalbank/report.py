@@ -20,6 +20,8 @@ class TuneReport:
     iterations: list[dict[str, Any]] = field(default_factory=list)
     evals: list[dict[str, SplitResult]] = field(default_factory=list)
     preflight: dict[str, Any] = field(default_factory=dict)
+    start: dict[str, Any] = field(default_factory=dict)  # the starting point chosen before iteration 1
+    stopped: str = ""  # why the loop ended (budget, no significant gain, nothing to prefer, ...)
     tagged: str | None = None
     notes: list[str] = field(default_factory=list)
 
@@ -29,12 +31,14 @@ class TuneReport:
         rows = [{"stage": "prompt", "estimate": base.estimate, "diff": None, "p": None}]
         for i, ev in enumerate(self.evals, start=1):
             r = ev[split]
+            b = base.values[: len(r.values)]  # earlier iterations run on the first seeds only
             rows.append(
                 {
                     "stage": f"iter {i}",
                     "estimate": r.estimate,
-                    "diff": paired_diff_ci(r.values, base.values),
-                    "p": paired_test(r.values, base.values),
+                    "diff": paired_diff_ci(r.values, b),
+                    "p": paired_test(r.values, b),
+                    "episodes": len(r.values),
                 }
             )
         return rows
@@ -46,6 +50,8 @@ class TuneReport:
             "run_dir": self.run_dir,
             "prompt_version": self.prompt_version,
             "preflight": self.preflight,
+            "start": self.start,
+            "stopped": self.stopped,
             "tagged": self.tagged,
             "notes": self.notes,
             "iterations": self.iterations,

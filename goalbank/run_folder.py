@@ -21,9 +21,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
+from safetensors.torch import save as save_tensors
 
-from goalbank.fileio import read_json, stable_digest, write_json
+from goalbank.fileio import atomic_write_bytes, read_json, stable_digest, write_json
 
 
 def runs_root(bank: Any, explicit: str | os.PathLike[str] | None = None) -> Path:
@@ -57,12 +58,13 @@ class IterationFolder:
     def write(self, name: str, obj: Any) -> None:
         write_json(self.path / name, obj)
 
+    def read(self, name: str) -> Any | None:
+        p = self.path / name
+        return read_json(p) if p.exists() else None
+
     def finish(self, result: dict[str, Any], goal: torch.Tensor) -> None:
         """Goal first, then the result: a kill between the two leaves the iteration unfinished."""
-        self.path.mkdir(parents=True, exist_ok=True)
-        tmp = self.path / ".goal.safetensors.tmp"
-        save_file({"goal": goal.detach().cpu().contiguous()}, str(tmp))
-        os.replace(tmp, self.path / "goal.safetensors")
+        atomic_write_bytes(self.path / "goal.safetensors", save_tensors({"goal": goal.detach().cpu().contiguous()}))
         write_json(self.path / "result.json", result)
 
 
@@ -88,6 +90,12 @@ class RunFolder:
     def read(self, name: str) -> Any | None:
         p = self.path / name
         return read_json(p) if p.exists() else None
+
+    def write_tensor(self, name: str, tensor: torch.Tensor) -> None:
+        atomic_write_bytes(self.path / f"{name}.safetensors", save_tensors({name: tensor.detach().cpu().contiguous()}))
+
+    def read_tensor(self, name: str) -> torch.Tensor:
+        return load_file(str(self.path / f"{name}.safetensors"))[name]
 
     def __str__(self) -> str:
         return str(self.path)

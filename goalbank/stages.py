@@ -63,12 +63,6 @@ def goal_label(task: str, version: int | None, goal: torch.Tensor) -> str:
     return f"{task}:v{version}" if version is not None else f"prompt ({goal_sha256(goal)[:12]})"
 
 
-def iteration_seeds(ctx: TuningContext, iteration: int) -> list[int]:
-    """Fresh training seeds for each iteration: iteration i takes the i-th block of N."""
-    n = ctx.cfg.rollouts
-    return ctx.spec.rollout_seeds.seeds(n, offset=(iteration - 1) * n)
-
-
 def open_rollout_set(ctx: TuningContext, root: Path, goal: torch.Tensor, label: str, salt: str) -> RolloutSet:
     """A resumable record of this collection, refusing to mix goals, policies or salts."""
     rollouts = RolloutSet(root)
@@ -114,6 +108,23 @@ def collect_stage(
     return Collected(trajs, list(seeds), label, out)
 
 
+def collect_iteration(
+    ctx: TuningContext, goal: torch.Tensor, seed_offset: int, *, label: str, salt: str, out: RolloutSet | None = None
+) -> Collected:
+    """An iteration's rollouts: blocks of N fresh training seeds from `seed_offset`, and more
+    blocks while winners are rare (`min_winners`, up to `max_iteration_rollouts`), so a poor
+    prompt still yields enough distinct successes to prefer."""
+    cfg, seeds, trajs = ctx.cfg, [], []
+    while True:
+        block = ctx.spec.rollout_seeds.seeds(cfg.rollouts, offset=seed_offset + len(seeds))
+        trajs += collect_stage(ctx, goal, block, label=label, salt=salt, out=out).trajectories
+        seeds += block
+        wins = sum(t.success for t in trajs)
+        rare = cfg.pair_mode == "success" and wins < cfg.min_winners and wins < len(trajs)
+        if not rare or len(seeds) + cfg.rollouts > cfg.max_iteration_rollouts:
+            return Collected(trajs, seeds, label, out)
+
+
 # ----------------------------------------------------------------------------- pair
 
 
@@ -154,10 +165,49 @@ def pair_stage(source: PairSource, collected: Collected, seed: int) -> Pairs:
 
 
 def optimise_stage(
-    ctx: TuningContext, trainable: Trainable, collected: Collected, pairs: Pairs, label: str = "goal"
+    ctx: TuningContext, trainable: Trainable, collected: Collected, pairs: Pairs, label: str = "goal",
+    first_epoch: int = 0,
 ) -> OptimizeResult:
     return optimize(trainable, ctx.adapter, collected.trajectories, pairs, ctx.cfg,
-                    progress=ctx.progress, label=label)
+                    progress=ctx.progress, label=label, first_epoch=first_epoch)
+
+
+def optimise_select_gate(
+    ctx: TuningContext, trainable: Trainable, collected: Collected, pairs: Pairs, val: ValidationScores,
+    iteration: int, label: str = "goal",
+) -> tuple[OptimizeResult, Verdict]:
+    """Optimise, keep a checkpoint and gate it; while validation still prefers the last
+    checkpoint of a run that used all its epochs, optimise another block from it (up to
+    `max_epochs` in all): a step limit never ends an improving iteration by itself."""
+    cfg = ctx.cfg
+    opt = optimise_stage(ctx, trainable, collected, pairs, label)
+    verdict = select_and_gate(ctx, trainable, opt, val, iteration)
+    while cfg.max_epochs and verdict.selection and opt.stop_reason == "max_epochs":
+        last = max(opt.checkpoints)
+        if verdict.selection["epoch"] != last or last + cfg.epochs > cfg.max_epochs:
+            break
+        trainable.resume_from(opt.checkpoints[last])
+        opt = opt.extended(optimise_stage(ctx, trainable, collected, pairs, label, first_epoch=last))
+        verdict = select_and_gate(ctx, trainable, opt, val, iteration)
+    return opt, verdict
+
+
+def gain_test(trainable: Trainable, candidate: Any, fresh: ValidationScores) -> dict[str, Any] | None:
+    """Is the candidate significantly better than the reference on fresh validation seeds?"""
+    if fresh.episodes <= 0:
+        return None
+    ref = fresh.values(trainable, trainable.reference(), "stop test: reference")
+    new = fresh.values(trainable, candidate, "stop test: candidate")
+    diff, p = paired_diff_ci(new, ref), paired_test(new, ref)
+    return {
+        "episodes": fresh.episodes,
+        "seed_offset": fresh.offset,
+        "reference": float(ref.mean()),
+        "candidate": float(new.mean()),
+        "diff": diff.to_dict(),
+        "p": p,
+        "significant": bool(diff.mean > 0 and p < fresh.ctx.cfg.stop_alpha),
+    }
 
 
 # ----------------------------------------------------------------------------- select and gate
@@ -165,14 +215,20 @@ def optimise_stage(
 
 @dataclass
 class ValidationScores:
-    """Per-episode validation results, computed once per distinct snapshot."""
+    """Per-episode results on a block of validation seeds, computed once per distinct snapshot.
+
+    Checkpoint selection uses the first `val_episodes` seeds; the stop test a fresh block after
+    them (`offset`), so the test of an iteration's gain is not biased by the choice it tests."""
 
     ctx: TuningContext
+    offset: int = 0
+    n: int | None = None  # None: cfg.val_episodes
     cache: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def episodes(self) -> int:
-        return min(self.ctx.cfg.val_episodes, self.ctx.spec.validation.seeds.count)
+        n = self.ctx.cfg.val_episodes if self.n is None else self.n
+        return max(0, min(n, self.ctx.spec.validation.seeds.count - self.offset))
 
     def values(self, trainable: Trainable, snapshot: Any, label: str) -> np.ndarray:
         key = trainable.key(snapshot)
@@ -181,7 +237,7 @@ class ValidationScores:
             with trainable.acting(snapshot) as (adapter, goal):
                 self.cache[key] = evaluate_goal(
                     adapter, c.spec, goal, "val", self.episodes, envs=c.cfg.envs, workers=c.cfg.workers,
-                    pool=c.cfg.pool, progress=c.progress, label=label,
+                    pool=c.cfg.pool, progress=c.progress, label=label, offset=self.offset,
                 ).values
         return self.cache[key]
 
@@ -204,14 +260,21 @@ class Verdict:
 def select_on_validation(
     trainable: Trainable, opt: OptimizeResult, val: ValidationScores
 ) -> dict[str, Any] | None:
-    """Pick the checkpoint (the reference, epoch 0, included) with the best validation score."""
+    """The latest checkpoint (the reference, epoch 0, included) whose validation score is not
+    significantly below the best one's (paired test, 5%).
+
+    With rare successes a few hundred validation episodes cannot tell nearby checkpoints apart,
+    and the plain argmax then picks one by noise, often a step away from the reference. Taking
+    the latest checkpoint the evidence cannot reject follows the optimiser as far as validation
+    allows; the gate and the stop test still guard against a real loss."""
     if val.episodes <= 0 or not opt.checkpoints:
         return None
-    scores = {
-        e: float(val.values(trainable, s, f"epoch {e}").mean()) for e, s in sorted(opt.checkpoints.items())
-    }
-    best = max(scores, key=lambda e: (scores[e], -e))  # ties: the earliest (closest to the reference)
-    return {"epoch": best, "scores": {str(e): v for e, v in scores.items()}}
+    values = {e: val.values(trainable, s, f"epoch {e}") for e, s in sorted(opt.checkpoints.items())}
+    scores = {e: float(v.mean()) for e, v in values.items()}
+    best = max(scores, key=lambda e: (scores[e], -e))  # ties: the earliest
+    kept = max(e for e in values if e == best or scores[e] >= scores[best] or paired_test(values[e], values[best]) >= 0.05)
+    return {"epoch": kept, "best_epoch": best, "rule": "latest not significantly below the best",
+            "scores": {str(e): v for e, v in scores.items()}}
 
 
 def validation_gate(trainable: Trainable, candidate: Any, val: ValidationScores) -> dict[str, Any] | None:
@@ -261,13 +324,15 @@ def select_and_gate(
 
 
 def evaluate_stage(
-    ctx: TuningContext, goal: torch.Tensor, label: str, adapter: PolicyAdapter | None = None
+    ctx: TuningContext, goal: torch.Tensor, label: str, adapter: PolicyAdapter | None = None,
+    episodes: int | None = None,
 ) -> dict[str, SplitResult]:
     """The goal on every held-out split of the task (paired seeds, the reported numbers)."""
     c = ctx.cfg
+    n = c.eval_episodes if episodes is None else episodes
     return {
         s: evaluate_goal(
-            adapter or ctx.adapter, ctx.spec, goal, s, c.eval_episodes, envs=c.envs, workers=c.workers,
+            adapter or ctx.adapter, ctx.spec, goal, s, n, envs=c.envs, workers=c.workers,
             pool=c.pool, progress=ctx.progress, label=label,
         )
         for s in ctx.spec.eval
@@ -328,11 +393,13 @@ __all__ = [
     "TuningContext",
     "ValidationScores",
     "Verdict",
+    "collect_iteration",
     "collect_stage",
     "evaluate_stage",
+    "gain_test",
     "goal_label",
-    "iteration_seeds",
     "open_rollout_set",
+    "optimise_select_gate",
     "optimise_stage",
     "pair_stage",
     "recorded_config",

@@ -9,7 +9,7 @@ from goalbank.report import TuneReport
 
 
 def tag_if_better(bank: Any, task: str, report: TuneReport, alias: str, log: Callable[[str], None]) -> str | None:
-    """Move `alias` to the best iteration only if it beats the prompt on paired id seeds."""
+    """Move `alias` to the run's final goal only if it beats the prompt on paired id seeds."""
     rows = report.comparison("id")[1:]
     stored = [i for i in range(len(rows)) if report.iterations[i].get("version") is not None]
     if not stored:
@@ -17,7 +17,8 @@ def tag_if_better(bank: Any, task: str, report: TuneReport, alias: str, log: Cal
         report.notes.append(msg)
         log(f"[yellow]{msg}[/]")
         return None
-    best = max(stored, key=lambda i: rows[i]["estimate"].mean)
+    # the run's final goal, chosen on validation seeds; never the best-looking one on eval seeds
+    best = stored[-1]
     diff, p = rows[best]["diff"], rows[best]["p"]
     version = report.iterations[best]["version"]
     if diff.lo > 0 and p < 0.05:
@@ -32,7 +33,7 @@ def tag_if_better(bank: Any, task: str, report: TuneReport, alias: str, log: Cal
         log(f"tagged {task}:v{version} as @{alias}")
         return f"{task}:v{version}"
     msg = (
-        f"not tagging @{alias}: the best iteration ({best + 1}) is not significantly better than the prompt "
+        f"not tagging @{alias}: the final goal (iteration {best + 1}) is not significantly better than the prompt "
         f"(diff {diff.mean:+.3f} [{diff.lo:.3f}, {diff.hi:.3f}], p={p:.2g})"
     )
     report.notes.append(msg)

@@ -37,6 +37,7 @@ class Trainable(Protocol):
     def after_step(self) -> None: ...
     def snapshot(self) -> Any: ...
     def reference(self) -> Any: ...
+    def resume_from(self, snapshot: Any) -> None: ...
     def describe(self) -> dict[str, float]: ...
     def key(self, snapshot: Any) -> str: ...
     def acting(self, snapshot: Any) -> contextlib.AbstractContextManager[tuple[PolicyAdapter, torch.Tensor]]: ...
@@ -119,6 +120,10 @@ class GoalTrainable:
     def reference(self) -> torch.Tensor:
         return self.g_ref
 
+    def resume_from(self, snapshot: torch.Tensor) -> None:
+        """Continue optimising from `snapshot` (the loss's reference stays g_ref)."""
+        self.goal = snapshot.detach().clone().requires_grad_(True)
+
     def describe(self) -> dict[str, float]:
         g = self.goal.detach()
         return {
@@ -174,6 +179,9 @@ class PolicyWeightsTrainable:
 
     def reference(self) -> list[torch.Tensor]:
         return self.start
+
+    def resume_from(self, snapshot: list[torch.Tensor]) -> None:
+        self.load(snapshot)
 
     def describe(self) -> dict[str, float]:
         delta = sum(float((p.detach() - s).pow(2).sum()) for p, s in zip(self.params, self.start, strict=True))

@@ -11,6 +11,10 @@ from tests.conftest import run_cli
 SMALL = [
     "--iterations",
     "2",
+    "--stop-rule",
+    "fixed",
+    "--start-from",
+    "prompt",
     "--rollouts",
     "120",
     "--pairs",
@@ -94,7 +98,7 @@ def test_adapter_options_are_recorded_so_a_plain_eval_passes(tmp_path: Path) -> 
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     (res,) = json.loads(r.stdout)["results"]
     assert res["status"] == "ok" and not res["failed"]
-    assert all(s["changed_episodes"] == 0 for s in res["splits"])
+    assert res["splits"] and all(s["changed_episodes"] == 0 for s in res["splits"])
     # the default policy (seed 0) is another network: evaluating with it is refused, not silently run
     r = run_cli("eval", "--all", "-O", "seed=0", bank=b)
     assert r.returncode == 1 and "policy changed" in (r.stdout + r.stderr)

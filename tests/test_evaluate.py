@@ -19,6 +19,8 @@ from tests.conftest import run_cli
 
 SMALL = {
     "iterations": 1,
+    "stop_rule": "fixed",
+    "start_from": "prompt",
     "rollouts": 150,
     "pairs": 40,
     "epochs": 20,

@@ -94,11 +94,11 @@ def test_pusht_through_lerobots_env_path() -> None:
 
 
 def test_success_comes_from_final_info_after_an_auto_reset() -> None:
-    from goalbank.adapters.lerobot_envs.env import _success
+    from goalbank.adapters.lerobot_envs.env import episode_success
 
-    assert _success({"is_success": np.array([False]), "final_info": {"is_success": np.array([True])}})
-    assert _success({"is_success": np.array([True])})
-    assert not _success({})
+    assert episode_success({"is_success": np.array([False]), "final_info": {"is_success": np.array([True])}})
+    assert episode_success({"is_success": np.array([True])})
+    assert not episode_success({})
 
 
 def test_libero_missing_is_reported_up_front(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:

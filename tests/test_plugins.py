@@ -71,10 +71,15 @@ def test_template_is_listed_and_tunes_like_a_built_in(template_site: Path, tmp_p
     bank = tmp_path / "bank"
     r = run_cli("tune", "corridor_right", "--json", bank=bank, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
+    report = json.loads(r.stdout)
+    assert report["adapter"] == "corridor" and report["iterations"], "the plug-in's tune ran no iteration"
+    assert report["iterations"][0]["n_rollouts"] > 0 and "optimize" in report["iterations"][0]
     r = run_cli("list", "--json", bank=bank, env=env)
     assert r.returncode == 0, r.stderr
     (goal,) = [g for g in json.loads(r.stdout) if g["task"] == "corridor_right"]
-    assert goal["adapter"] == "corridor" and goal["versions"] >= 1
+    assert goal["adapter"] == "corridor" and goal["versions"] == 1 + sum(
+        it["version"] is not None for it in report["iterations"]
+    )
 
 
 def test_a_broken_plugin_is_reported_and_breaks_nothing_else(broken_site: Path, tmp_path: Path) -> None:

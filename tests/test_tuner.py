@@ -48,7 +48,8 @@ def _cfg(**kw) -> TuneConfig:
 def test_config_precedence() -> None:
     cfg = TuneConfig.resolve(ToyAdapter(), {"lr": 0.01, "epochs": 7}, {"epochs": 3, "beta": None})
     assert (cfg.lr, cfg.epochs, cfg.beta, cfg.rollouts) == (0.01, 3, 0.6, 200)  # cli > task > adapter > paper
-    assert TuneConfig().lr == 1e-2 and TuneConfig().beta == 0.6 and TuneConfig().iterations == 3
+    assert TuneConfig().lr == 1e-2 and TuneConfig().beta == 0.6 and TuneConfig().iterations == 10
+    assert TuneConfig().stop_rule == "significance"  # the paper's fixed 3: stop_rule="fixed", iterations=3
     with pytest.raises(GoalbankError, match="pair_mode must be"):
         TuneConfig(pair_mode="best")
     with pytest.raises(GoalbankError, match="selection is now pair_mode"):
@@ -168,6 +169,8 @@ def test_offline_entry_point_with_hand_labelled_pairs(rollouts, tmp_path: Path) 
 def _small(**kw) -> TuneConfig:
     base = {
         "iterations": 2,
+        "stop_rule": "fixed",
+        "start_from": "prompt",
         "rollouts": 120,
         "pairs": 30,
         "epochs": 15,
@@ -208,7 +211,7 @@ def test_validation_gate_rejects_a_regressing_iteration(tmp_path: Path) -> None:
     pushes the goal the wrong way (pitfall 3). The gate, on validation seeds, refuses it."""
     bank = GoalBank(tmp_path / "bank")
     report = tune(load_task("toy_right"), ToyAdapter(), bank, _small(iterations=3), log=lambda m: None)
-    rejected = [it for it in report.iterations if it.get("rejected")]
+    rejected = [it for it in report.iterations if it["outcome"] == "rejected"]
     assert rejected, "this configuration is known to produce a regressing iteration"
     for it in rejected:
         g = it["gate"]

@@ -15,7 +15,13 @@ from safetensors import safe_open
 from safetensors.torch import load_file
 
 from goalbank.errors import CorruptFileError, InvalidGoalError, NotFoundError
-from goalbank.protocol import ActOutput, PolicyAdapter, TrajectoryBatch, sample_categorical
+from goalbank.protocol import (
+    ActOutput,
+    PolicyAdapter,
+    TrajectoryBatch,
+    reports_build_options,
+    sample_categorical,
+)
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "babyai_policy.safetensors"
 
@@ -34,11 +40,19 @@ class BabyAIAdapter(PolicyAdapter):
     name = "babyai"
     # the measured recipe (shared/notes/pgt-pitfalls.md): unit-norm goal, small steps
     tuning_defaults: ClassVar[dict[str, Any]] = {
-        "lr": 1e-3,
+        # lr 3e-3 with projection back to the prompt's norm (the sphere the policy was trained
+        # on): measured on pickup_yellow_key, 3 iterations reached 0.62 from 0.03, where lr 1e-3
+        # without projection reached 0.28 in the run reported in issue 12
+        "lr": 3e-3,
+        "project": True,
         "beta": 0.6,
+        "iterations": 8,  # a budget: the loop stops earlier once an iteration's gain is not significant
         "rollouts": 300,
+        "min_winners": 25,  # a poor prompt succeeds 1-3% of the time: collect until 25 successes...
+        "max_iteration_rollouts": 1500,  # ...within 1,500 rollouts per iteration
         "pairs": 50,
         "epochs": 50,
+        "max_epochs": 150,  # more 50-step blocks while validation prefers the last step
         "pair_mode": "success",
         "eval_episodes": 1000,
         "val_episodes": 300,
@@ -133,5 +147,6 @@ class BabyAIAdapter(PolicyAdapter):
         return logp.gather(-1, batch.actions["action"].long().unsqueeze(-1)).squeeze(-1)
 
 
+@reports_build_options
 def load_adapter(spec: Any = None, **options: Any) -> BabyAIAdapter:
     return BabyAIAdapter(**options)

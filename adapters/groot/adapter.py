@@ -35,7 +35,7 @@ from goalbank.adapters.minecraft.policy import (
 from goalbank.adapters.minecraft.videos import resolve_video
 
 from goalbank.errors import InvalidGoalError
-from goalbank.protocol import TrajectoryBatch
+from goalbank.protocol import TrajectoryBatch, reports_build_options
 
 HUB_ID = "CraftJarvis/MineStudio_GROOT.18w_EMA"
 HUB_HINT = (
@@ -188,6 +188,7 @@ def build_policy(config: dict[str, Any]) -> Any:
         return GrootPolicy(**config)
 
 
+@reports_build_options
 def load_adapter(
     spec: Any = None,
     checkpoint: str | None = None,

@@ -156,13 +156,13 @@ class LeRobotEnv:
         a = torch.as_tensor(np.asarray(action, dtype=np.float32)).reshape(1, -1)
         a = self.env_post({"action": a})["action"]
         raw, reward, term, trunc, info = self.vec.step(np.asarray(a.detach().cpu().numpy()))
-        return self._obs(raw), float(reward[0]), bool(term[0]), bool(trunc[0]), {"success": _success(info)}
+        return self._obs(raw), float(reward[0]), bool(term[0]), bool(trunc[0]), {"success": episode_success(info)}
 
     def close(self) -> None:
         self.vec.close()
 
 
-def _success(info: dict[str, Any]) -> bool:
+def episode_success(info: dict[str, Any]) -> bool:
     """gym's `is_success`; after an auto-reset the episode's own value is in `final_info`."""
     import numpy as np
 

@@ -34,7 +34,13 @@ from goalbank.adapters.soft_prompt import (
 )
 
 from goalbank.errors import GoalbankError, InvalidGoalError, MissingDependencyError, NotFoundError
-from goalbank.protocol import ActOutput, PolicyAdapter, TrajectoryBatch, sample_categorical
+from goalbank.protocol import (
+    ActOutput,
+    PolicyAdapter,
+    TrajectoryBatch,
+    reports_build_options,
+    sample_categorical,
+)
 
 DEFAULT_CHECKPOINT = "openvla/openvla-7b"
 
@@ -271,6 +277,7 @@ def load_model(checkpoint: Path, device: str = "cpu") -> tuple[OpenVLAStyle, Any
     return model.to(device), tokenizer
 
 
+@reports_build_options
 def load_adapter(spec: Any = None, **options: Any) -> OpenVLAAdapter:
     allowed = {"checkpoint", "device", "row_batch"}
     unknown = sorted(set(options) - allowed)

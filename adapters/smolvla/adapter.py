@@ -44,7 +44,7 @@ from goalbank.adapters.soft_prompt import (
 )
 
 from goalbank.errors import GoalbankError, InvalidGoalError, NotFoundError
-from goalbank.protocol import ActOutput, PolicyAdapter, TrajectoryBatch
+from goalbank.protocol import ActOutput, PolicyAdapter, TrajectoryBatch, reports_build_options
 
 DEFAULT_CHECKPOINT = "lerobot/smolvla_base"
 LANG_TOKENS = "observation.language.tokens"
@@ -523,6 +523,7 @@ OPTIONS = {
 }
 
 
+@reports_build_options
 def load_adapter(spec: Any = None, **options: Any) -> SmolVLAAdapter:
     """The family entry point: (task spec, -O options) -> adapter with the spec's prompt set."""
     unknown = sorted(set(options) - set(OPTIONS))

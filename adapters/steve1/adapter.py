@@ -31,6 +31,7 @@ from goalbank.adapters.minecraft.policy import MINECRAFT_TUNING, MinePolicyAdapt
 from goalbank.adapters.minecraft.videos import resolve_video
 
 from goalbank.errors import InvalidGoalError, NotFoundError
+from goalbank.protocol import reports_build_options
 
 HUB_ID = "CraftJarvis/MineStudio_STEVE-1.official"
 HUB_HINT = (
@@ -162,6 +163,7 @@ class Steve1Adapter(MinePolicyAdapter):
         return self.policy.initial_state(condition={"cond_scale": self.cond_scale}, batch_size=batch_size)
 
 
+@reports_build_options
 def load_adapter(
     spec: Any = None,
     checkpoint: str | None = None,

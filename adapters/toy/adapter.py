@@ -11,7 +11,13 @@ from goalbank.adapters.toy.configuration_toy import ToyPolicyConfig
 from goalbank.adapters.toy.modeling_toy import VOCAB, ToyPolicy
 
 from goalbank.errors import InvalidGoalError
-from goalbank.protocol import ActOutput, PolicyAdapter, TrajectoryBatch, sample_categorical
+from goalbank.protocol import (
+    ActOutput,
+    PolicyAdapter,
+    TrajectoryBatch,
+    reports_build_options,
+    sample_categorical,
+)
 
 
 class ToyAdapter(PolicyAdapter):
@@ -86,5 +92,6 @@ class ToyAdapter(PolicyAdapter):
         return logp.gather(-1, batch.actions["action"].long().unsqueeze(-1)).squeeze(-1)
 
 
+@reports_build_options
 def load_adapter(spec: Any = None, **options: Any) -> ToyAdapter:
     return ToyAdapter(ToyPolicyConfig(**options))

@@ -24,11 +24,9 @@ from goalbank.stages import (
     RankedPairs,
     TuningContext,
     ValidationScores,
-    collect_stage,
-    iteration_seeds,
-    optimise_stage,
+    collect_iteration,
+    optimise_select_gate,
     pair_stage,
-    select_and_gate,
 )
 from goalbank.tasks import TaskSpec
 from goalbank.trainables import PolicyWeightsTrainable
@@ -42,19 +40,26 @@ def finetune_stage(
     lr: float,
     iteration: int,
     progress: Any = None,
+    seed_offset: int | None = None,
 ) -> dict[str, Any]:
     """One iteration on one task: collect with the current policy, pair, train all weights,
     keep the selected checkpoint (the policy is modified in place)."""
     ctx = TuningContext(spec, adapter, replace(cfg, lr=lr), progress, lambda _msg: None)
     salt = f"ft-{cfg.seed}-{iteration}"
-    collected = collect_stage(ctx, goal, iteration_seeds(ctx, iteration), label="prompt", salt=salt)
+    offset = (iteration - 1) * cfg.rollouts if seed_offset is None else seed_offset
+    collected = collect_iteration(ctx, goal, offset, label="prompt", salt=salt)
     pairs = pair_stage(RankedPairs(cfg.pair_mode, cfg.pairs), collected, seed=cfg.seed * 1000 + iteration)
     trainable = PolicyWeightsTrainable(adapter, goal)
-    opt = optimise_stage(ctx, trainable, collected, pairs, label=f"weights ({spec.name})")
-    verdict = select_and_gate(ctx, trainable, opt, ValidationScores(ctx), iteration)
+    try:
+        opt, verdict = optimise_select_gate(ctx, trainable, collected, pairs, ValidationScores(ctx), iteration,
+                                            label=f"weights ({spec.name})")
+    except BaseException:
+        trainable.finish(trainable.reference())  # never leave the policy half-trained
+        raise
     trainable.finish(verdict.candidate)
     return {
         "pairs": len(pairs),
+        "n_rollouts": len(collected.trajectories),
         "n_success": int(sum(t.success for t in collected.trajectories)),
         "outcome": verdict.outcome,
         "optimize": opt.summary(),
@@ -76,13 +81,15 @@ def run_finetune_sequence(
     rows: list[list[np.ndarray]] = []
     notes = []
     for spec in specs:
+        used = 0
         for it in range(1, cfg.iterations + 1):
             try:
-                info = finetune_stage(adapter, spec, goals[spec.name], cfg, lr, it, progress)
+                info = finetune_stage(adapter, spec, goals[spec.name], cfg, lr, it, progress, seed_offset=used)
             except NoPreferenceSignalError as e:
                 notes.append(f"{spec.name} iter {it}: stopped ({e.message})")
                 break
             notes.append(f"{spec.name} iter {it}: {info}")
+            used += info["n_rollouts"]
         rows.append(evaluate_all_tasks(adapter, specs, goals, cfg, split, episodes, progress, "(fine-tuned)"))
     return CLMatrix(
         method="sequential full fine-tuning (baseline)",

@@ -10,7 +10,13 @@ import numpy as np
 import torch
 
 from goalbank.errors import GoalbankError, InvalidGoalError
-from goalbank.protocol import ActOutput, PolicyAdapter, TrajectoryBatch, sample_categorical
+from goalbank.protocol import (
+    ActOutput,
+    PolicyAdapter,
+    TrajectoryBatch,
+    reports_build_options,
+    sample_categorical,
+)
 from goalbank_corridor.configuration_corridor import CorridorPolicyConfig
 from goalbank_corridor.modeling_corridor import WORDS, CorridorPolicy
 
@@ -80,6 +86,7 @@ class CorridorAdapter(PolicyAdapter):
         return logp.gather(-1, batch.actions["action"].long().unsqueeze(-1)).squeeze(-1)
 
 
+@reports_build_options
 def load_adapter(spec: Any = None, **options: Any) -> CorridorAdapter:
     """The family's adapter factory: `goalbank tune TASK -O key=value` passes `options`."""
     allowed = {f.name for f in fields(CorridorPolicyConfig)} - {"type"}

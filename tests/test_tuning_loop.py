@@ -1,0 +1,184 @@
+"""The outer loop's budget and stopping rule, rare successes, the starting point and the
+pre-flight verdicts (issue 12), on the toy family."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from goalbank.adapters.toy.adapter import ToyAdapter
+
+from goalbank.algorithm import tune
+from goalbank.bank.store import GoalBank
+from goalbank.config import TuneConfig
+from goalbank.preflight import preflight_message, verdict
+from goalbank.tasks import load_task, load_task_file
+
+BASE = {
+    "rollouts": 120,
+    "pairs": 30,
+    "epochs": 15,
+    "eval_episodes": 100,
+    "intermediate_eval_episodes": 50,
+    "val_episodes": 100,
+    "stop_episodes": 100,
+    "preflight_episodes": 0,
+    "start_from": "prompt",
+    "envs": 16,
+}
+
+
+def _cfg(**kw) -> TuneConfig:
+    return TuneConfig.resolve(ToyAdapter(), overrides={**BASE, **kw})
+
+
+def _spec_variant(tmp_path: Path, name: str, **replace: str):
+    """toy_right with some lines of its spec replaced (a user's own task file)."""
+    text = Path(load_task("toy_right").path).read_text().replace('name = "toy_right"', f'name = "{name}"')
+    for old, new in replace.items():
+        assert old in text
+        text = text.replace(old, new)
+    p = tmp_path / f"{name}.toml"
+    p.write_text(text)
+    return load_task_file(p)
+
+
+def test_the_rollout_budget_stops_the_loop(tmp_path: Path) -> None:
+    bank = GoalBank(tmp_path / "bank")
+    report = tune(load_task("toy_right"), ToyAdapter(), bank, _cfg(stop_rule="fixed", iterations=5, max_rollouts=250),
+                  log=lambda m: None)
+    assert len(report.iterations) == 2  # 120 + 120 fit in 250; a third block of 120 does not
+    assert "rollout budget (250)" in report.stopped
+    assert sum(it["n_rollouts"] for it in report.iterations) <= 250
+
+
+def test_the_iteration_budget_and_the_papers_fixed_schedule(tmp_path: Path) -> None:
+    bank = GoalBank(tmp_path / "bank")
+    report = tune(load_task("toy_right"), ToyAdapter(), bank, _cfg(stop_rule="fixed", iterations=3), log=lambda m: None)
+    assert [it["iteration"] for it in report.iterations] == [1, 2, 3]
+    assert "iteration budget (3)" in report.stopped
+    assert all(it.get("gain_test") is None for it in report.iterations)  # fixed: no stop test at all
+
+
+def test_the_significance_rule_stops_when_the_last_gain_is_not_significant(tmp_path: Path) -> None:
+    bank = GoalBank(tmp_path / "bank")
+    report = tune(load_task("toy_right"), ToyAdapter(), bank, _cfg(iterations=6, stop_patience=1), log=lambda m: None)
+    last = report.iterations[-1]
+    assert len(report.iterations) < 6, "the toy task saturates well before 6 iterations"
+    if last["outcome"] == "accepted":
+        t = last["gain_test"]
+        assert not t["significant"] and t["seed_offset"] == 100 and t["episodes"] == 100
+        assert "not significant" in report.stopped
+    else:
+        assert "changed nothing" in report.stopped
+    for it in report.iterations[:-1]:  # every earlier iteration went on because its gain was significant
+        assert it["outcome"] == "accepted" and it["gain_test"]["significant"]
+        assert it["gain_test"]["diff"]["lo"] > 0 or it["gain_test"]["p"] < 0.05
+    # the final goal is evaluated on every eval episode, earlier ones on fewer
+    stored = [it for it in report.iterations if it["version"] is not None]
+    assert stored[-1]["metrics"]["id"]["n"] == 100
+    assert all(it["metrics"]["id"]["n"] == 50 for it in stored[:-1])
+
+
+def test_patience_allows_one_iteration_without_a_significant_gain(tmp_path: Path) -> None:
+    bank = GoalBank(tmp_path / "bank")
+    report = tune(load_task("toy_right"), ToyAdapter(), bank, _cfg(iterations=6, stop_patience=2), log=lambda m: None)
+    flat = [not it.get("gain_test", {}) or not (it.get("gain_test") or {}).get("significant") for it in report.iterations]
+    for i in range(1, len(flat) - 1):  # the loop never ran past two flat iterations in a row
+        assert not (flat[i - 1] and flat[i])
+    if len(report.iterations) < 6:
+        assert flat[-1] and flat[-2] and "2 iterations in a row" in report.stopped
+
+
+def test_rare_successes_collect_more_blocks_until_enough_winners(tmp_path: Path) -> None:
+    spec = _spec_variant(tmp_path, "toy_rare", **{"slip = 0.25": "slip = 0.45"})
+    bank = GoalBank(tmp_path / "bank")
+    cfg = _cfg(stop_rule="fixed", iterations=1, rollouts=40, min_winners=30, max_iteration_rollouts=400)
+    report = tune(spec, ToyAdapter(), bank, cfg, log=lambda m: None)
+    (it,) = report.iterations
+    assert it["n_rollouts"] > 40 and it["n_rollouts"] % 40 == 0  # more than one block of N
+    assert it["n_success"] >= 30 or it["n_rollouts"] + 40 > 400
+    assert it["n_success"] < 30 * it["n_rollouts"] / 40  # one block alone would not have had 30 winners
+    seeds = it["train_seeds"]
+    assert seeds[1] - seeds[0] + 1 == it["n_rollouts"]  # consecutive fresh seeds
+    # without min_winners a single block is collected
+    plain = tune(spec, ToyAdapter(), GoalBank(tmp_path / "b2"), _cfg(stop_rule="fixed", iterations=1, rollouts=40),
+                 log=lambda m: None)
+    assert plain.iterations[0]["n_rollouts"] == 40
+
+
+def test_the_start_point_is_chosen_on_validation_and_recorded_with_the_version(tmp_path: Path) -> None:
+    spec = _spec_variant(tmp_path, "toy_para", **{'text = "head east"': 'text = "head west"\nparaphrases = ["go east", "right"]'})
+    bank = GoalBank(tmp_path / "bank")
+    cfg = _cfg(stop_rule="fixed", iterations=1, start_from="best", start_sources=["paraphrases"], start_episodes=100)
+    report = tune(spec, ToyAdapter(), bank, cfg, log=lambda m: None)
+    start = report.start
+    assert start["source"] == "paraphrase" and start["label"] == "paraphrase 'right'"
+    assert {c["label"] for c in start["candidates"]} == {"paraphrase 'go east'", "paraphrase 'right'"}
+    assert start["prompt_score"] < 0.5 and max(c["score"] for c in start["candidates"]) > start["prompt_score"]
+    # the prompt's own score stays the baseline, and the version records the choice and its evidence
+    assert report.baseline["id"].estimate.mean < 0.5
+    prompt, *tuned = bank.infos("toy_para")
+    assert prompt.meta.method == "prompt" and prompt.meta.prompt["text"] == "head west"
+    if tuned:
+        assert tuned[-1].meta.provenance["start"]["source"] == "paraphrase"
+    # start_from = "prompt" ignores the candidates
+    plain = tune(spec, ToyAdapter(), GoalBank(tmp_path / "b2"), _cfg(stop_rule="fixed", iterations=1),
+                 log=lambda m: None)
+    assert plain.start["source"] == "prompt"
+
+
+def test_goals_from_related_tasks_in_the_bank_are_start_candidates(tmp_path: Path) -> None:
+    bank = GoalBank(tmp_path / "bank")
+    tune(load_task("toy_right"), ToyAdapter(), bank, _cfg(stop_rule="fixed", iterations=1), log=lambda m: None)
+    spec = _spec_variant(tmp_path, "toy_again", **{'text = "head east"': 'text = "head west"'})
+    cfg = _cfg(stop_rule="fixed", iterations=1, start_from="best", start_sources=["bank"], start_episodes=100)
+    report = tune(spec, ToyAdapter(), bank, cfg, log=lambda m: None)
+    labels = [c["label"] for c in report.start["candidates"]]
+    assert labels and all(label.startswith("toy_right:v") for label in labels)  # tuned goals, never the prompt's
+    assert report.start["source"] == "bank"
+
+
+def test_a_prompt_that_already_succeeds_concludes_quickly_and_stores_the_baseline(tmp_path: Path) -> None:
+    spec = _spec_variant(tmp_path, "toy_easy", **{'text = "head east"': 'text = "right"', "slip = 0.25": "slip = 0.0"})
+    bank = GoalBank(tmp_path / "bank")
+    report = tune(spec, ToyAdapter(), bank, _cfg(), log=lambda m: None)
+    (it,) = report.iterations
+    assert it["outcome"] == "all_succeeded" and "nothing left to prefer" in report.stopped
+    assert "pairs" not in it  # concluded before pairing or optimising
+    (v1,) = bank.infos("toy_easy")  # the prompt's goal is stored as the baseline version
+    assert v1.meta.method == "prompt" and report.prompt_version == 1
+
+
+@pytest.mark.parametrize(
+    ("prompt", "contrasts", "pairwise", "expected"),
+    [
+        (0.02, {"zero goal": 0.04, "wrong": 0.0}, {"prompt vs zero goal": 0.3, "zero goal vs wrong": 0.008}, "room_to_gain"),
+        (0.03, {"zero goal": 0.03, "wrong": 0.02}, {"prompt vs zero goal": 1.0, "zero goal vs wrong": 0.6}, "no_effect"),
+        (0.95, {"zero goal": 0.04, "wrong": 0.0}, {"prompt vs zero goal": 1e-9}, "steers"),
+    ],
+)
+def test_preflight_verdicts_and_messages(prompt, contrasts, pairwise, expected) -> None:
+    result = {"episodes": 200, "prompt": prompt, "pairwise_p": pairwise,
+              "contrasts": {k: {"score": v} for k, v in contrasts.items()},
+              "goal_matters": any(p < 0.05 for p in pairwise.values())}
+    result["verdict"] = verdict(result, "success")
+    assert result["verdict"] == expected
+    message = preflight_message(result)
+    if expected == "no_effect":
+        assert "no two of these goals can be told apart" in message and "expect no gain" in message
+    elif expected == "room_to_gain":
+        assert "room to gain" in message and "expect no gain" not in message
+    else:
+        assert message is None
+
+
+def test_the_preflight_message_is_printed_once(tmp_path: Path) -> None:
+    from tests.conftest import run_cli
+
+    spec = _spec_variant(tmp_path, "toy_west", **{'text = "head east"': 'text = "head west"'})
+    r = run_cli("tune", str(spec.path), "--iterations", "1", "--rollouts", "120", "--epochs", "10",
+                "--eval-episodes", "100", "--start-from", "prompt", bank=tmp_path / "b")
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = r.stdout + r.stderr
+    assert out.count("pre-flight:") == 1, out[-3000:]
