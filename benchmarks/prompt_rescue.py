@@ -143,7 +143,9 @@ def main() -> None:
             tuned += [tune_one(adapter, task, s, args.episodes, canonical, args.quick, console) | {"group": row["group"]}
                       for s in args.seeds]
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.with_suffix(".partial.json").write_text(json.dumps({"screened": screened, "tuned": tuned}, indent=1))
+            args.out.with_suffix(".partial.json").write_text(json.dumps(
+                {"command": cmd + " (partial)", "episodes": args.episodes, "seeds": args.seeds,
+                 "screened": screened, "tuned": tuned}, indent=1))
     result = {"command": cmd,
               "episodes": args.episodes, "seeds": args.seeds, "wall_seconds": round(time.perf_counter() - t0, 1),
               "machine": f"{platform.machine()}, {torch.get_num_threads()} torch thread(s)",
@@ -178,6 +180,9 @@ def write(result: dict[str, Any], out: Path) -> None:
 def merge(paths: list[Path], out: Path) -> None:
     """One result from runs over disjoint task lists (run side by side, one core each)."""
     parts = [json.loads(p.read_text()) for p in paths]
+    for p, part in zip(paths, parts, strict=True):  # a run stopped after its last finished task
+        part.setdefault("command", f"(stopped early; finished tasks from {p.name})")
+        part.setdefault("wall_seconds", sum(r["seconds"] for r in part["tuned"]))
     result = {**parts[0], "command": " && ".join(p["command"] for p in parts),
               "wall_seconds": max(p["wall_seconds"] for p in parts),
               "screened": [r for p in parts for r in p["screened"]], "tuned": [r for p in parts for r in p["tuned"]],

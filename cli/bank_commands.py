@@ -29,6 +29,15 @@ def _metric_text(meta: GoalMeta, split: str) -> str:
     return f"{m['mean']:.3f}{ci}"
 
 
+def _signature_report(gb: Any, trusted: list[Path] | None, task: str | None) -> list[Any]:
+    """Per-version signature statuses when --trusted is given (none otherwise)."""
+    if not trusted:
+        return []
+    from goalbank.bank.signing import TrustedKeys, verify_signatures
+
+    return verify_signatures(gb, TrustedKeys.load(trusted), task)
+
+
 def register(app: typer.Typer) -> None:
     @app.command("list")
     def list_cmd(
@@ -38,6 +47,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """List tasks (latest version, aliases, metrics), or the versions of one task."""
         gb = open_bank(bank)
+        gb.require_bank()  # a mistyped path must not pass as an empty bank
         if task is not None:
             aliases = gb.aliases(task)
             rows = []
@@ -222,22 +232,69 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def verify(
         task: Annotated[str | None, typer.Argument()] = None,
+        trusted: Annotated[
+            list[Path] | None,
+            typer.Option(
+                "--trusted",
+                help="Trusted public keys file (repeatable): also require each version to carry a "
+                "valid signature by one of them; lines starting with 'revoked ' mark revoked keys.",
+            ),
+        ] = None,
         bank: BankOption = None,
         json_out: JsonOption = False,
     ) -> None:
         """Check every goal file and alias event; exit 1 on any problem, naming the file."""
-        report = open_bank(bank).verify(task)
+        gb = open_bank(bank)
+        report = gb.verify(task)
+        signatures = _signature_report(gb, trusted, task)
+        unsigned = [s for s in signatures if not s.ok]
         if json_out:
-            print_json(report.to_dict())
+            d = report.to_dict()
+            if trusted:
+                d["signatures"] = [s.to_dict() for s in signatures]
+                d["ok"] = d["ok"] and not unsigned
+            print_json(d)
         else:
             for p in report.problems:
                 console.print(f"[red]✗[/] {p.location}: {p.message}", highlight=False)
+            for s in unsigned:
+                console.print(f"[red]✗[/] {s.ref}: {s.status}", highlight=False)
             if report.orphans:
                 console.print(f"[dim]{len(report.orphans)} orphaned temp file(s) in .tmp/ (harmless)[/]")
             status = "[green]ok[/]" if report.ok else f"[red]{len(report.problems)} problem(s)[/]"
             console.print(f"verified {report.checked_files} file(s): {status}")
-        if not report.ok:
+            if trusted:
+                console.print(
+                    f"signatures: {len(signatures) - len(unsigned)} of {len(signatures)} version(s) "
+                    "signed by a trusted key"
+                )
+        if not report.ok or unsigned:
             raise typer.Exit(1)
+
+    @app.command()
+    def keygen(
+        out: Annotated[
+            Path, typer.Argument(help="Private key file to write (KEY.pub is written beside it).")
+        ],
+        comment: Annotated[str, typer.Option(help="A name kept in the public key line.")] = "",
+    ) -> None:
+        """Make an Ed25519 signing key pair: OUT (private, 0600) and OUT.pub (to pass as --trusted)."""
+        from goalbank.bank.signing import generate_key
+
+        key = generate_key(out, comment)
+        console.print(f"wrote {out} (private; keep it secret) and {out}.pub; key id {key.key_id}")
+
+    @app.command()
+    def sign(
+        ref: Annotated[str, typer.Argument(help="Version to sign: TASK, TASK:vN or TASK@ALIAS")],
+        key: Annotated[Path, typer.Option("--key", help="Private key from `goalbank keygen`.")],
+        bank: BankOption = None,
+    ) -> None:
+        """Sign a version's tensors and metadata (stored beside it; the version never changes)."""
+        from goalbank.bank.signing import sign_version
+
+        signed, key_id = sign_version(open_bank(bank), ref, key)
+        console.print(f"signed {signed} with key {key_id}")
 
     @app.command()
     def diff(a: str, b: str, bank: BankOption = None, json_out: JsonOption = False) -> None:

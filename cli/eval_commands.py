@@ -86,6 +86,10 @@ def register(app: typer.Typer) -> None:
             str, typer.Option(help="Worker kind with --workers: process (default) or ray.")
         ] = "process",
         plot: Annotated[Path | None, typer.Option(help="Write a PNG of scores and CIs.")] = None,
+        trusted: Annotated[
+            list[Path] | None,
+            typer.Option("--trusted", help="Trusted-keys file: report signatures, and fail a goal without a valid one."),
+        ] = None,
         bank: BankOption = None,
         json_out: JsonOption = False,
     ) -> None:
@@ -112,6 +116,7 @@ def register(app: typer.Typer) -> None:
                 workers=workers,
                 pool=pool,
                 progress=progress,
+                trusted_keys=[str(t) for t in trusted] if trusted else None,
             )
         png = plot_eval(results, plot) if plot else None
         failed = [r for r in results if r.failed]
@@ -128,10 +133,13 @@ def register(app: typer.Typer) -> None:
             for r in results:
                 if r.status != "ok" and r.hint:
                     console.print(f"[yellow]{r.task}:[/] {r.hint}")
+                if r.signature is not None:
+                    mark = "[green]signed[/]" if r.signature["status"] == "signed" else f"[red]{r.signature['status']}[/]"
+                    console.print(f"{r.ref}: signature {mark}")
             console.print(
                 f"[green]all {len(results)} task(s) ok[/]"
                 if not failed
-                else f"[bold red]{len(failed)} of {len(results)} task(s) regressed or failed a check[/]"
+                else f"[bold red]{len(failed)} of {len(results)} task(s) regressed, failed a check or lack a trusted signature[/]"
             )
         if failed:
             raise typer.Exit(1)

@@ -324,7 +324,9 @@ def own_version(bank: Any, task: str, run_dir: str, iteration: int, goal: torch.
     for info in reversed(bank.infos(task)):
         p = info.meta.provenance or {}
         if p.get("run_dir") == run_dir and p.get("iteration") == iteration and info.meta.tensor_sha256 == sha:
-            return info.meta.version
+            record = bank.get(info.ref)  # the listing may come from a cache: confirm on the file itself
+            if record.meta.tensor_sha256 == sha and (record.meta.provenance or {}).get("run_dir") == run_dir:
+                return record.meta.version
     return None
 
 
@@ -370,7 +372,7 @@ def iteration_line(r: dict[str, Any]) -> str:
     """One line per finished iteration, as it finishes (the held-out evaluation comes at the end)."""
     line = f"iteration {r['iteration']}: {r['outcome']}, {r['n_success']}/{r['n_rollouts']} rollouts succeeded"
     if "optimize" in r:
-        line += f", kept epoch {r['optimize']['best_epoch']} of {r['optimize']['epochs_run']}"
+        line += f", kept epoch {kept_epoch(r)} of {r['optimize']['epochs_run']}"
     if t := r.get("gain_test"):
         d = t["diff"]
         line += f", validation gain {d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}] ({t['reference']:.3f} -> {t['candidate']:.3f})"
@@ -383,7 +385,13 @@ def stored_line(task: str, record: dict[str, Any], evals: dict[str, SplitResult]
     o = record["optimize"]
     why = STOP_REASONS.get(o["stop_reason"], o["stop_reason"])
     scores = "  ".join(f"{s} {r.estimate}" for s, r in evals.items())
-    return f"iter {record['iteration']}: stored {task}:v{record['version']} {scores}  (kept epoch {o['best_epoch']}; {why})"
+    return f"iter {record['iteration']}: stored {task}:v{record['version']} {scores}  (kept epoch {kept_epoch(record)}; optimiser {why})"
+
+
+def kept_epoch(record: dict[str, Any]) -> int:
+    """The epoch whose checkpoint the iteration kept: chosen on validation, else on held-out pairs."""
+    sel = record.get("checkpoint_selection")
+    return int(sel["epoch"]) if sel else int(record["optimize"]["best_epoch"])
 
 
 __all__ = ["check_bank_accepts", "check_can_tune", "run_iteration", "start_goal", "store_prompt_goal", "tune"]

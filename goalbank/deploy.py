@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Iterable
 from typing import TYPE_CHECKING, Any, Protocol
 
+from goalbank.bank.signing import PublicKey, TrustedKeys, require_trusted
 from goalbank.bank.store import GoalBank
 from goalbank.errors import IncompatibleGoalError
 
@@ -54,14 +56,20 @@ def load(
     policy: PolicyIdentity | None = None,
     *,
     allow_mismatch: bool = False,
+    trusted_keys: Iterable[str | os.PathLike[str] | PublicKey] | TrustedKeys | None = None,
 ) -> tuple[torch.Tensor, dict[str, Any]]:
     """Return `(goal, metadata)` for `ref` (TASK, TASK:vN or TASK@ALIAS).
 
     With `policy`, refuse a goal whose adapter, fingerprint or shape disagrees with it,
     unless `allow_mismatch=True` (then warn): a mismatched goal steers the wrong network.
+    With `trusted_keys` (public key files, or a TrustedKeys), refuse with UntrustedGoalError
+    a goal that has no valid signature from a trusted, unrevoked key: the bank's own
+    checksums are unkeyed, so only a signature shows that a release process approved it.
     """
     gb = bank if isinstance(bank, GoalBank) else GoalBank(bank)
     record = gb.get(ref)
+    if trusted_keys is not None:  # checked on the very bytes just read and integrity-checked
+        require_trusted(gb, record.meta, TrustedKeys.load(trusted_keys))
     if policy is not None:
         problems = check_goal_matches_policy(record.meta, policy)
         if problems and not allow_mismatch:

@@ -60,3 +60,7 @@ class TaskSpecError(GoalbankError):
 
 class MissingDependencyError(GoalbankError):
     """An optional integration (MineStudio, LeRobot, a simulator, weights) is not installed."""
+
+
+class UntrustedGoalError(GoalbankError):
+    """A goal without a valid signature from a trusted, unrevoked key, where one is required."""

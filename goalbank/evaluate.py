@@ -193,10 +193,12 @@ class TaskEval:
     hint: str | None = None
     adapter: str | None = None
     splits: list[SplitVerdict] = field(default_factory=list)
+    signature: dict[str, Any] | None = None  # with trusted keys: the version's signature status
 
     @property
     def failed(self) -> bool:
-        return self.status != "ok" or any(s.verdict == "regressed" for s in self.splits)
+        unsigned = self.signature is not None and self.signature["status"] != "signed"
+        return self.status != "ok" or unsigned or any(s.verdict == "regressed" for s in self.splits)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -207,6 +209,7 @@ class TaskEval:
             "hint": self.hint,
             "adapter": self.adapter,
             "failed": self.failed,
+            "signature": self.signature,
             "splits": [s.to_dict() for s in self.splits],
         }
 
@@ -341,17 +344,24 @@ def evaluate_task(
     pool: str = "process",
     progress: Progress | None = None,
     adapters: dict[str, PolicyAdapter] | None = None,
+    trusted_keys: Any = None,
 ) -> TaskEval:
-    """Check, then evaluate one task's deployed goal on every split it records."""
+    """Check, then evaluate one task's deployed goal on every split it records; with
+    `trusted_keys`, also report (and require) a valid signature by a trusted key."""
     ref = default_ref(bank, task, alias)
     run = EvalRun(episodes, envs, workers, pool, progress)
     try:
         record = bank.get(ref)  # integrity: checksums of tensors and metadata, shapes, finiteness
+        signature = None
+        if trusted_keys is not None:
+            from goalbank.bank.signing import TrustedKeys, meta_signature_status
+
+            signature = meta_signature_status(bank, record.meta, TrustedKeys.load(trusted_keys)).to_dict()
         spec = recorded_spec(record.meta)
         cache = adapters if adapters is not None else {}
         adapter = checked_adapter(record, spec, adapter_options or {}, cache, allow_mismatch)
         prompt_goal = _prompt_goal(bank, task, adapter, spec) if baseline else None
-        result = TaskEval(task=task, ref=record.ref, status="ok", adapter=adapter.name)
+        result = TaskEval(task=task, ref=record.ref, status="ok", adapter=adapter.name, signature=signature)
         result.splits = [evaluate_split(run, adapter, spec, record, s, prompt_goal) for s in spec.eval]
         return result
     except GoalbankError as e:
@@ -374,6 +384,10 @@ def evaluate_bank(bank: Any, tasks: list[str] | None = None, **kw: Any) -> list[
             f"bank {bank.location} has no tasks to evaluate", hint="tune one first: goalbank tune TASK"
         )
     adapters: dict[str, PolicyAdapter] = {}
+    if kw.get("trusted_keys") is not None:
+        from goalbank.bank.signing import TrustedKeys
+
+        kw["trusted_keys"] = TrustedKeys.load(kw["trusted_keys"])  # read the key files once
     return [evaluate_task(bank, t, adapters=adapters, **kw) for t in names]
 
 

@@ -115,7 +115,7 @@ def test_damaged_bundles_are_refused_and_nothing_changes(tmp_path: Path, make_ba
     _rewrite_member(good, tmp_path / "nomanifest.goalbank", lambda n, d: d if n != "manifest.json" else b"{]")
     cases["nomanifest.goalbank"] = "manifest is not valid JSON"
     (tmp_path / "trunc.goalbank").write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    cases["trunc.goalbank"] = "not a readable goalbank bundle|missing|sha256"
+    cases["trunc.goalbank"] = "not a readable goalbank bundle|missing|sha256|truncated"
     (tmp_path / "junk.goalbank").write_bytes(b"this is not a tar file at all" * 50)
     cases["junk.goalbank"] = "not a readable goalbank bundle"
     for name, msg in cases.items():

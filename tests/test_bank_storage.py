@@ -136,6 +136,7 @@ def test_describe_empty_emptiness_and_orphans(storage: Storage) -> None:
 
 def test_local_orphans_are_what_a_crash_left_in_staging(tmp_path: Path) -> None:
     s = LocalStorage(tmp_path / "s")
+    GoalBank(storage=s).init()  # verify reads only a bank (issue 14, hole 7)
     s.create("a", b"x")
     assert s.orphans() == []  # a finished create leaves nothing staged
     (tmp_path / "s" / ".tmp" / "123-dead").write_bytes(b"half")

@@ -48,6 +48,9 @@ def test_tune_bad_input(tmp_path: Path) -> None:
     r = run_cli("tune", "toy_right", "--loss", "ppo", bank=tmp_path / "b")
     assert r.returncode == 2 and "ppo" in r.stderr
     r = run_cli("tune", "toy_right", "--from", "toy_right@prod", bank=tmp_path / "b")
+    assert r.returncode == 2 and "no goalbank bank at" in r.stderr  # --from reads: no bank there yet
+    GoalBank(tmp_path / "other").init()
+    r = run_cli("tune", "toy_right", "--from", "toy_right@prod", bank=tmp_path / "other")
     assert r.returncode == 2 and "unknown task 'toy_right'" in r.stderr
     assert not (tmp_path / "b" / "tasks").exists()
 

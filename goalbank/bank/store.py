@@ -44,6 +44,7 @@ from goalbank.errors import (
     GoalbankError,
     IncompatibleGoalError,
     InvalidGoalError,
+    InvalidRefError,
     NotFoundError,
 )
 
@@ -172,7 +173,7 @@ def normalize_prompt(prompt: str | Mapping[str, Any]) -> dict[str, Any]:
                 f"a {prompt['kind']} prompt must record the sha256 of what it refers to",
                 hint="use goalbank.file_prompt(path) to build it",
             )
-        return dict(prompt)
+        return plain_json(dict(prompt), "the prompt")
     raise InvalidGoalError(
         f"unsupported prompt {prompt!r}",
         hint="pass the prompt text, or a dict like {'kind': 'video', 'path': ..., 'sha256': ...}",
@@ -208,8 +209,32 @@ def _check_metrics(metrics: Mapping[str, Any] | None) -> dict[str, dict[str, Any
         for k, v in m.items():
             if isinstance(v, float) and not math.isfinite(v):
                 raise InvalidGoalError(f"metric {split}.{k} is {v}", hint="metrics must be finite numbers")
-        out[str(split)] = dict(m)
+        out[str(split)] = plain_json(dict(m), f"metrics[{split!r}]")
     return out
+
+
+def _plain(value: Any) -> Any:
+    """numpy / torch scalars as Python numbers, recursively; anything else unchanged."""
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if getattr(value, "shape", None) == () and hasattr(value, "item"):  # numpy / 0-d torch scalar
+        return value.item()
+    return value
+
+
+def plain_json(value: Any, what: str) -> Any:
+    """`value` with array scalars made plain, checked to be finite JSON: the header must be."""
+    value = _plain(value)
+    try:
+        json.dumps(value, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise InvalidGoalError(
+            f"{what} cannot be stored: {e}",
+            hint="use JSON values only (str, finite numbers, bool, None, lists, dicts); nothing was stored",
+        ) from e
+    return value
 
 
 def _goal_tensors(goal: Any) -> dict[str, torch.Tensor]:
@@ -350,6 +375,7 @@ class GoalBank:
         """The versions of `task`; NotFoundError listing the bank's tasks if it has none."""
         versions = self.versions(task)
         if not versions:
+            self.require_bank()
             known = self.tasks()
             raise NotFoundError(
                 f"unknown task {task!r} in bank {self.location}",
@@ -361,7 +387,7 @@ class GoalBank:
 
     def resolve(self, ref: str | Ref) -> tuple[str, int]:
         """Turn a reference into (task, version), listing what exists when it fails."""
-        r = parse_ref(ref) if isinstance(ref, str) else ref
+        r = ref if isinstance(ref, Ref) else parse_ref(ref)  # parse_ref refuses non-strings
         versions = self.require_versions(r.task)
         if r.version is not None:
             if r.version not in versions:
@@ -511,6 +537,7 @@ class GoalBank:
         holds now (None: it must not exist yet). A mismatch raises ConflictError, unchanged.
         """
         check_alias_name(alias)
+        expected = _expected_version(expected)
         task, version = self.resolve(ref)
         with self.task_lock(task):
             current = self.aliases(task).get(alias)
@@ -572,13 +599,38 @@ class GoalBank:
     def _ensure_bank(self) -> None:
         if self.storage.exists(MARKER):
             return
-        if not self.storage.is_empty():
+        # A concurrent creator may publish the marker between the two checks, making the
+        # store look non-empty; the marker is never removed, so looking again settles it.
+        if not self.storage.is_empty() and not self.storage.exists(MARKER):
             raise GoalbankError(
                 f"{self.location} exists, is not empty and is not a goalbank bank",
                 hint="choose an empty or new directory with --bank / GOALBANK_HOME",
             )
         with contextlib.suppress(AlreadyExists):
             self.storage.create(MARKER, json.dumps({"format": BANK_FORMAT}).encode())
+
+    def exists(self) -> bool:
+        """Whether the store is a bank (has its marker). Only writes ever create one."""
+        return self.storage.exists(MARKER)
+
+    def require_bank(self) -> None:
+        """Raise NotFoundError unless the store is a bank: reads must not pass a mistyped path.
+
+        A missing or empty store and a non-empty foreign folder get different messages; a
+        bank with no tasks yet is fine.
+        """
+        if self.exists():
+            return
+        if self.storage.is_empty():
+            raise NotFoundError(
+                f"there is no goalbank bank at {self.location}",
+                hint="check --bank / GOALBANK_HOME for a typo; a bank is created by its first write "
+                "(`goalbank tune`, `goalbank import`, GoalBank.put)",
+            )
+        raise NotFoundError(
+            f"{self.location} is not a goalbank bank (it holds other files and no {MARKER})",
+            hint="point --bank / GOALBANK_HOME at a bank directory",
+        )
 
     def compatibility_problems(
         self,
@@ -662,10 +714,8 @@ class GoalBank:
             raise InvalidGoalError("adapter name is required", hint="e.g. adapter='babyai'")
         if not isinstance(policy_fingerprint, str) or not policy_fingerprint:
             raise InvalidGoalError("policy fingerprint is required", hint="use the adapter's .fingerprint")
-        try:
-            json.dumps([config, provenance], allow_nan=False)
-        except (TypeError, ValueError) as e:
-            raise InvalidGoalError(f"config/provenance must be JSON-serialisable: {e}") from e
+        config = plain_json(dict(config), "config") if config is not None else None
+        provenance = plain_json(dict(provenance or {}), "provenance")
         items = _tensor_items(tensors)
         fields = dict(
             task=task,
@@ -675,20 +725,21 @@ class GoalBank:
             goal_shape={n: list(s) for n, _, s, _ in items},
             goal_dtype={n: d for n, d, _, _ in items},
             method=method,
-            config=dict(config) if config is not None else None,
+            config=config,
             metrics=_check_metrics(metrics),
-            provenance=dict(provenance or {}),
+            provenance=provenance,
             goalbank_version=__version__,
             tensor_sha256=hash_tensors(items),  # == tensors_sha256(tensors)
         )
+        # Refuse before the lock: taking it creates the task's folder, which must not be
+        # left behind, empty, by a failed first put. Versions never vanish, so these checks
+        # still hold once the lock is ours (compatibility is checked again inside).
+        self._check_parent(task, parent)
+        probe = GoalMeta(version=1, parent=parent, created_at=utc_timestamp(), **fields)
+        self._check_compatible(task, probe)
         self._ensure_bank()
         with self.task_lock(task):
             versions = self.versions(task)
-            if parent is not None and parent not in versions:
-                raise NotFoundError(
-                    f"parent version v{parent} of {task} does not exist",
-                    hint=f"versions: {', '.join(f'v{v}' for v in versions) or 'none'}",
-                )
             version = (versions[-1] if versions else 0) + 1
             while True:
                 meta = GoalMeta(version=version, parent=parent, created_at=utc_timestamp(), **fields)
@@ -703,9 +754,18 @@ class GoalBank:
             meta=meta, tensors=tensors, location=self.storage.describe(self.version_key(task, version))
         )
 
+    def _check_parent(self, task: str, parent: int | None) -> None:
+        versions = self.versions(task)
+        if parent is not None and parent not in versions:
+            raise NotFoundError(
+                f"parent version v{parent} of {task} does not exist; nothing was stored",
+                hint=f"versions: {', '.join(f'v{v}' for v in versions) or 'none'}",
+            )
+
     # ---------------------------------------------------------------- integrity
     def verify(self, task: str | None = None) -> VerifyReport:
         """Check every version file and alias event; never raises for damage, reports it."""
+        self.require_bank()
         report = VerifyReport()
         tasks = [check_task_name(task)] if task else self.storage.list("tasks")
         if task:
@@ -725,9 +785,10 @@ class GoalBank:
         """Check each object in the task's folder; return the versions that passed."""
         prefix = f"tasks/{task}"
         known: set[int] = set()
+        metas: list[GoalMeta] = []
         for name in self.storage.list(prefix):
             key = f"{prefix}/{name}"
-            if name == "events":
+            if name in ("events", "signatures"):  # checked by their own passes
                 continue
             m = _VERSION_FILE.fullmatch(name)
             if not m:
@@ -743,8 +804,11 @@ class GoalBank:
                 if parsed.meta.parent is not None and parsed.meta.parent >= parsed.meta.version:
                     raise CorruptFileError(f"parent v{parsed.meta.parent} is not older than the version")
                 known.add(parsed.meta.version)
+                metas.append(parsed.meta)
             except CorruptFileError as e:
                 report.problems.append(Problem(self.storage.describe(key), e.message))
+        for message in task_consistency_problems(metas):
+            report.problems.append(Problem(self.storage.describe(prefix), message))
         return known
 
     def _verify_events(self, task: str, known: set[int], report: VerifyReport) -> None:
@@ -780,6 +844,39 @@ class GoalBank:
                 stack.append(e.new)
 
 
+def task_consistency_problems(metas: list[GoalMeta]) -> list[str]:
+    """One adapter, goal shape and dtype per task: each version that disagrees with its task's
+    oldest one, as a message (empty: consistent). Shared by `verify` and bundle import."""
+    first: dict[str, GoalMeta] = {}
+    out = []
+    for m in sorted(metas, key=lambda m: (m.task, m.version)):
+        ref = first.setdefault(m.task, m)
+        if (m.adapter, m.goal_shape, m.goal_dtype) != (ref.adapter, ref.goal_shape, ref.goal_dtype):
+            out.append(
+                f"{m.task}:v{m.version} ({m.adapter}, {m.goal_shape}, {m.goal_dtype}) disagrees with "
+                f"{m.task}:v{ref.version} ({ref.adapter}, {ref.goal_shape}, {ref.goal_dtype}); "
+                "a task keeps one adapter, goal shape and dtype"
+            )
+    return out
+
+
+def _expected_version(expected: Any) -> Any:
+    """`tag`'s `expected` as ANY, None or an int; "v3" / "3" / "none" are accepted as such."""
+    if expected is ANY or expected is None:
+        return expected
+    if isinstance(expected, str):
+        text = expected.strip().lower()
+        if text == "none":
+            return None
+        if re.fullmatch(r"v?[1-9][0-9]*", text):
+            return int(text.lstrip("v"))
+    elif isinstance(expected, int) and not isinstance(expected, bool) and expected > 0:
+        return expected
+    raise InvalidRefError(
+        f"expected={expected!r} is not a version", hint="pass a version number (3 or 'v3'), or None"
+    )
+
+
 def _v(version: int | None) -> str:
     return "nothing" if version is None else f"v{version}"
 
@@ -807,6 +904,7 @@ __all__ = [
     "default_home",
     "dtype_tag",
     "file_prompt",
+    "task_consistency_problems",
     "tensors_sha256",
     "utc_timestamp",
 ]

@@ -30,9 +30,28 @@ class LocalStorage:
 
     TMP = ".tmp"
     SCRATCH = "runs"
+    ORPHAN_AGE_S = 3600.0  # staged files older than this belong to dead writers: a create lasts ms
+    SWEEP_EVERY_S = 60.0
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
+        self._last_sweep = -self.SWEEP_EVERY_S
+
+    def sweep_orphans(self, max_age: float | None = None) -> list[str]:
+        """Remove staged files older than `max_age` seconds (default an hour); return their names.
+
+        Only a killed writer leaves one, and no live create takes anywhere near that long, so
+        an old staged file can never be one that a writer is still about to link.
+        """
+        cutoff = time.time() - (self.ORPHAN_AGE_S if max_age is None else max_age)
+        removed = []
+        for name in self.orphans():
+            path = self.root / self.TMP / name
+            with contextlib.suppress(FileNotFoundError):
+                if path.stat().st_mtime < cutoff:
+                    path.unlink()
+                    removed.append(name)
+        return removed
 
     def _path(self, key: str) -> Path:
         return self.root.joinpath(*key.split("/")) if key else self.root
@@ -84,6 +103,10 @@ class LocalStorage:
         return self.root / self.SCRATCH
 
     def create(self, key: str, data: bytes) -> None:
+        if time.monotonic() - self._last_sweep >= self.SWEEP_EVERY_S:  # housekeeping, at most once a minute
+            self._last_sweep = time.monotonic()
+            with contextlib.suppress(OSError):
+                self.sweep_orphans()
         final = self._path(key)
         final.parent.mkdir(parents=True, exist_ok=True)
         tmp_dir = self.root / self.TMP
