@@ -182,3 +182,57 @@ def test_the_preflight_message_is_printed_once(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr[-2000:]
     out = r.stdout + r.stderr
     assert out.count("pre-flight:") == 1, out[-3000:]
+
+
+def test_a_rerun_of_a_finished_tune_redoes_nothing_and_stores_nothing_twice(tmp_path: Path, monkeypatch) -> None:
+    """Baseline, pre-flight, start choice, iterations and their evaluations are read back from
+    the run folder; the puts are recognised as the run's own (run folder, iteration, tensor hash)."""
+    import goalbank.stages as stages
+
+    bank = GoalBank(tmp_path / "bank")
+    cfg = _cfg(stop_rule="fixed", iterations=2, preflight_episodes=50, start_from="best", start_episodes=50)
+    first = tune(load_task("toy_right"), ToyAdapter(), bank, cfg, log=lambda m: None)
+    versions = [i.version for i in bank.infos("toy_right")]
+    calls: list[str] = []
+    real = stages.evaluate_goal
+    monkeypatch.setattr(stages, "evaluate_goal", lambda *a, **k: calls.append(k.get("label", "")) or real(*a, **k))
+    import goalbank.preflight as preflight
+    import goalbank.start_point as start_point
+
+    monkeypatch.setattr(preflight, "evaluate_goal", lambda *a, **k: calls.append("preflight") or real(*a, **k))
+    monkeypatch.setattr(start_point, "evaluate_goal", lambda *a, **k: calls.append("start") or real(*a, **k))
+    again = tune(load_task("toy_right"), ToyAdapter(), bank, cfg, log=lambda m: None)
+    assert calls == [], f"a finished run evaluated again: {calls}"
+    assert [i.version for i in bank.infos("toy_right")] == versions
+    assert [it["version"] for it in again.iterations] == [it["version"] for it in first.iterations]
+    assert again.comparison("id")[-1]["estimate"] == first.comparison("id")[-1]["estimate"]
+
+
+def test_a_kill_right_after_a_put_does_not_store_that_goal_twice(tmp_path: Path, monkeypatch) -> None:
+    """The kill comes after `bank.put` returned and before anything else ran (nothing after the
+    put is recorded); the re-run finds its own version instead of putting the same bytes again."""
+    import goalbank.algorithm as algorithm
+
+    bank = GoalBank(tmp_path / "bank")
+    cfg = _cfg(stop_rule="fixed", iterations=2)
+    real = algorithm.store_stage
+    puts: list[int] = []
+
+    def put_then_die(*a, **k):
+        v = real(*a, **k)
+        puts.append(v)
+        if k.get("method", "").startswith("pgt") and len(puts) == 2:  # the prompt, then iteration 1
+            raise KeyboardInterrupt("killed right after the put")
+        return v
+
+    monkeypatch.setattr(algorithm, "store_stage", put_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        tune(load_task("toy_right"), ToyAdapter(), bank, cfg, log=lambda m: None)
+    before = {i.version: i.meta.tensor_sha256 for i in bank.infos("toy_right")}
+    monkeypatch.setattr(algorithm, "store_stage", real)
+    report = tune(load_task("toy_right"), ToyAdapter(), bank, cfg, log=lambda m: None)
+    after = {i.version: i.meta.tensor_sha256 for i in bank.infos("toy_right")}
+    assert {k: v for k, v in after.items() if k in before} == before
+    shas = list(after.values())
+    assert len(shas) == len(set(shas)), "the same goal was stored twice"
+    assert report.iterations[0]["version"] == 2 and len(after) == 1 + sum(it["version"] is not None for it in report.iterations)
