@@ -269,23 +269,25 @@ def test_sparse_members_are_refused_before_their_data_is_read(tmp_path: Path, li
     assert bundle.stat().st_size < 10_000
     with tarfile.open(bundle) as tar:  # the fixture is what it says: a 1 GiB sparse claim
         assert tar.getmember("m").issparse() and tar.getmember("m").size == 1 << 30
-    with pytest.raises(CorruptFileError, match=r"sparse|not listed"):
+    with pytest.raises(CorruptFileError, match="is a sparse file" if listed else "is not listed in the manifest"):
         import_bundle(GoalBank(tmp_path / "dst"), bundle)
 
 
 def test_a_sparse_bundle_does_not_grow_memory(tmp_path: Path) -> None:
+    """In a fresh child capped at its own size + 256 MiB of address space, importing a 10 KB
+    bundle whose member claims 1 GiB is refused cleanly (the old code ran out of memory)."""
     bundle = _sparse_bundle(tmp_path / "s.bundle", 1 << 30, listed=True)
     script = (
         "import resource, sys\n"
         "from goalbank.bank.bundle import import_bundle\n"
         "from goalbank.bank.store import GoalBank\n"
         "from goalbank.errors import CorruptFileError\n"
-        "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "size = int(open('/proc/self/statm').read().split()[0]) * resource.getpagesize()\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (size + (256 << 20), resource.RLIM_INFINITY))\n"
         "try:\n"
         "    import_bundle(GoalBank(sys.argv[2]), sys.argv[1])\n"
-        "except CorruptFileError:\n"
-        "    pass\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before)\n"
+        "except CorruptFileError as e:\n"
+        "    print('refused:', e.message)\n"
     )
     r = subprocess.run(
         [sys.executable, "-c", script, str(bundle), str(tmp_path / "dst")],
@@ -294,8 +296,8 @@ def test_a_sparse_bundle_does_not_grow_memory(tmp_path: Path) -> None:
         timeout=120,
         cwd=ROOT,
     )
-    assert r.returncode == 0, r.stderr
-    assert int(r.stdout.strip()) < 64 * 1024  # KiB: it reached ~1 GiB before the fix
+    assert r.returncode == 0, r.stderr[-2000:]  # a MemoryError would exit 1 with a traceback
+    assert "refused:" in r.stdout and "is a sparse file" in r.stdout
 
 
 def test_members_larger_than_the_manifest_says_are_refused(tmp_path: Path) -> None:

@@ -191,3 +191,38 @@ def test_eval_reports_signature_status_and_fails_an_unsigned_goal(tmp_path: Path
     r = run_cli("eval", "--all", "--trusted", pub, bank=b)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert f"{res['ref']}: signature signed" in r.stdout
+
+
+def test_a_key_known_only_by_its_id_can_be_revoked_and_one_path_is_one_file(
+    backend_bank: GoalBank, keys: dict[str, Path], tmp_path: Path
+) -> None:
+    put_goal(backend_bank)
+    _, key_id = sign_version(backend_bank, "obsidian", keys["release"])
+    trusted = tmp_path / "trusted.keys"
+    trusted.write_text(f"{_pub(keys['release']).read_text().strip()}\nrevoked {key_id}  # leaked\n")
+    assert signature_status(backend_bank, "obsidian", [trusted]).status == REVOKED
+    assert signature_status(backend_bank, "obsidian", str(_pub(keys["release"]))).status == SIGNED  # not per character
+    goal, _ = load("obsidian", backend_bank, trusted_keys=_pub(keys["release"]))
+    assert goal.numel() > 0
+
+
+def test_signing_over_a_bogus_object_under_the_keys_name_fails_loudly(
+    backend_bank: GoalBank, keys: dict[str, Path]
+) -> None:
+    put_goal(backend_bank)
+    key_id = TrustedKeys.load([_pub(keys["release"])]).keys.popitem()[0]
+    backend_bank.storage.create(f"tasks/obsidian/signatures/v1.{key_id}.json", b'{"junk": true}')
+    with pytest.raises(Exception, match="not a valid signature"):
+        sign_version(backend_bank, "obsidian", keys["release"])
+
+
+def test_a_stray_signature_object_does_not_break_export(tmp_path: Path, keys: dict[str, Path]) -> None:
+    src = GoalBank(tmp_path / "src")
+    put_goal(src)
+    sign_version(src, "obsidian", keys["release"])
+    key_id = TrustedKeys.load([_pub(keys["release"])]).keys.popitem()[0]
+    src.storage.create(f"tasks/obsidian/signatures/v7.{key_id}.json", b"{}")  # no version 7 exists
+    export_bundle(src, ["obsidian"], tmp_path / "b.bundle")
+    dst = GoalBank(tmp_path / "dst")
+    import_bundle(dst, tmp_path / "b.bundle")
+    assert signature_status(dst, "obsidian", [_pub(keys["release"])]).status == SIGNED

@@ -56,7 +56,7 @@ def export_bundle(bank: GoalBank, tasks: list[str], output: str | os.PathLike[st
                 }
             )
             blobs.append((member, raw))
-    signatures = _export_signatures(bank, tasks, blobs)
+    signatures = _export_signatures(bank, {(e["task"], e["version"]) for e in entries}, blobs)
     manifest = {
         "format": BUNDLE_FORMAT,
         "created_at": utc_timestamp(),
@@ -70,13 +70,14 @@ def export_bundle(bank: GoalBank, tasks: list[str], output: str | os.PathLike[st
     return manifest
 
 
-def _export_signatures(bank: GoalBank, tasks: list[str], blobs: list[tuple[str, bytes]]) -> list[dict]:
-    """Every signature object of `tasks`, byte for byte (they are checked where they land)."""
+def _export_signatures(bank: GoalBank, versions: set[tuple[str, int]], blobs: list[tuple[str, bytes]]) -> list[dict]:
+    """The signature objects of the exported versions, byte for byte (checked where they land);
+    a stray object for a version not in the bundle is left out rather than breaking import."""
     out = []
-    for task in tasks:
+    for task in sorted({t for t, _ in versions}):
         for name in bank.storage.list(f"tasks/{task}/signatures"):
             m = SIGNATURE_NAME.fullmatch(name)
-            if not m:
+            if not m or (task, int(m.group(1))) not in versions:
                 continue
             key = f"tasks/{task}/signatures/{name}"
             raw = bank.storage.read(key)
@@ -227,7 +228,7 @@ def _read_bundle(path: Path) -> tuple[dict, list[_Entry], dict[str, bytes]]:
                     raise _bad(path, f"member {m.name!r} is not listed in the manifest, or is there twice")
                 _check_member(path, m, limits[m.name], file_size)
                 members[m.name] = _read_member(path, tar, m)
-    except (tarfile.TarError, EOFError, OSError) as e:
+    except (tarfile.TarError, EOFError, OSError, ValueError) as e:  # tarfile raises ValueError on bad sparse maps
         raise _bad(path, f"not a readable goalbank bundle ({e})") from e
     return manifest, entries, members
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import base64
 import binascii
-import contextlib
 import hashlib
 import json
 import os
@@ -42,6 +41,7 @@ SIGNATURE_FORMAT = "goalbank.signature/1"
 KEY_TAG = "goalbank-ed25519"
 MAX_SIGNATURE_BYTES = 64 << 10
 SIGNATURE_NAME = re.compile(r"v([1-9][0-9]*)\.([0-9a-f]{16})\.json")
+REVOKED_ID = re.compile(r"revoked\s+([0-9a-f]{16})(?:\s+.*)?")
 # the statuses, strongest first: what a version's best signature says about it
 SIGNED, REVOKED, UNTRUSTED, FORGED, UNSIGNED = "signed", "revoked", "untrusted", "forged", "unsigned"
 
@@ -106,12 +106,18 @@ class TrustedKeys:
         """From trusted-keys files (any number of key lines, `revoked ` lines) or PublicKeys."""
         if isinstance(sources, TrustedKeys):
             return sources
+        if isinstance(sources, str | os.PathLike | PublicKey):  # one file or key, not its characters
+            sources = [sources]
         out = cls()
         for src in sources:
             if isinstance(src, PublicKey):
                 out.keys[src.key_id] = src
                 continue
-            for key, revoked in _read_key_file(Path(src)):
+            for entry in _read_key_file(Path(src)):
+                if isinstance(entry, str):  # `revoked KEYID`: a key known only by its id
+                    out.revoked.add(entry)
+                    continue
+                key, revoked = entry
                 out.keys[key.key_id] = key
                 if revoked:
                     out.revoked.add(key.key_id)
@@ -128,7 +134,11 @@ def _read_key_file(path: Path) -> list[tuple[PublicKey, bool]]:
     lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise _key_error(str(path), "holds no keys")
-    return [parse_key_line(ln, str(path)) for ln in lines]
+    out: list[tuple[PublicKey, bool] | str] = []
+    for ln in lines:
+        m = REVOKED_ID.fullmatch(ln)
+        out.append(m.group(1) if m else parse_key_line(ln, str(path)))
+    return out
 
 
 def generate_key(out: str | os.PathLike[str], comment: str = "") -> PublicKey:
@@ -218,10 +228,17 @@ def sign_version(bank: GoalBank, ref: str, key_path: str | os.PathLike[str]) -> 
         "signed_at": utc_timestamp(),
     }
     bank.init()
-    with contextlib.suppress(AlreadyExists):  # already signed by this key: keep the first
-        bank.storage.create(
-            signature_key(meta.task, meta.version, public.key_id), json.dumps(obj, indent=1).encode()
-        )
+    name = signature_key(meta.task, meta.version, public.key_id)
+    try:
+        bank.storage.create(name, json.dumps(obj, indent=1).encode())
+    except AlreadyExists:  # signed by this key before, or something else sits under its name
+        check = _check_one(bank, meta, name.rsplit("/", 1)[-1], TrustedKeys(keys={public.key_id: public}))
+        if check.status != SIGNED:
+            raise GoalbankError(
+                f"{meta.task}:v{meta.version} already has an object named for key {public.key_id}, and it is "
+                f"not a valid signature ({check.status})",
+                hint=f"remove {bank.storage.describe(name)} (versions and signatures are never overwritten), then sign again",
+            ) from None
     return f"{meta.task}:v{meta.version}", public.key_id
 
 
