@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import io
 import json
 import os
 import random
@@ -27,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from goalbank.bank.bundle import BUNDLE_FORMAT, MANIFEST, export_bundle, import_bundle
+from goalbank.bank.bundle import BUNDLE_FORMAT, MANIFEST, export_bundle, import_bundle, write_tar
 from goalbank.bank.signing import generate_key, sign_version
 from goalbank.bank.storage import MemoryStorage
 from goalbank.bank.store import GoalBank
@@ -117,11 +116,7 @@ def mutations(limit: int) -> Tally:
 
 
 def _tar(path: Path, members: list[tuple[str, bytes]]) -> Path:
-    with tarfile.open(path, "w") as tar:
-        for name, data in members:
-            info = tarfile.TarInfo(name)
-            info.size = len(data)
-            tar.addfile(info, io.BytesIO(data))
+    write_tar(path, members)
     return path
 
 

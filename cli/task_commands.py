@@ -156,40 +156,44 @@ def _print_adapters_table(rows: list[dict[str, Any]]) -> None:
     console.print(table)
 
 
+def tasks(tasks_dir: TasksDirOption = None, json_out: JsonOption = False) -> None:
+    """List task specs and what each needs (adapter, extras, weights)."""
+    from goalbank.registry import broken_plugins, families
+    from goalbank.tasks import available_tasks, check_with_family, read_task_file
+
+    all_families = families()
+    _warn_broken(broken_plugins())
+    # a broken entry point whose name a working family also has does not stop that family
+    broken = {p.name: p for p in broken_plugins() if p.name not in all_families}
+    rows = []
+    for name, path in sorted(available_tasks(tasks_dir).items()):
+        spec = read_task_file(path)
+        plugin = broken.get(spec.family)
+        if plugin is not None:
+            rows.append(_broken_task_row(name, path, spec, plugin))
+        else:
+            rows.append(_task_row(name, path, check_with_family(spec), all_families))
+    if json_out:
+        return print_json(rows)
+    _print_tasks_table(rows)
+    return None
+
+
+def adapters(json_out: JsonOption = False) -> None:
+    """List adapter families (built-in and plug-ins), whether their dependencies are
+    installed, and any plug-in that failed to load."""
+    from goalbank.registry import discover
+
+    found = discover()
+    rows = [_family_row(n, f, found.packages.get(n)) for n, f in sorted(found.families.items())]
+    rows += [_broken_row(p) for p in found.broken]
+    if json_out:
+        return print_json(rows)
+    _print_adapters_table(rows)
+    return None
+
+
 def register(app: typer.Typer) -> None:
-    @app.command()
-    def tasks(tasks_dir: TasksDirOption = None, json_out: JsonOption = False) -> None:
-        """List task specs and what each needs (adapter, extras, weights)."""
-        from goalbank.registry import broken_plugins, families
-        from goalbank.tasks import available_tasks, check_with_family, read_task_file
-
-        all_families = families()
-        _warn_broken(broken_plugins())
-        # a broken entry point whose name a working family also has does not stop that family
-        broken = {p.name: p for p in broken_plugins() if p.name not in all_families}
-        rows = []
-        for name, path in sorted(available_tasks(tasks_dir).items()):
-            spec = read_task_file(path)
-            plugin = broken.get(spec.family)
-            if plugin is not None:
-                rows.append(_broken_task_row(name, path, spec, plugin))
-            else:
-                rows.append(_task_row(name, path, check_with_family(spec), all_families))
-        if json_out:
-            return print_json(rows)
-        _print_tasks_table(rows)
-        return None
-
-    @app.command()
-    def adapters(json_out: JsonOption = False) -> None:
-        """List adapter families (built-in and plug-ins), whether their dependencies are
-        installed, and any plug-in that failed to load."""
-        from goalbank.registry import discover
-
-        found = discover()
-        rows = [_family_row(n, f, found.packages.get(n)) for n, f in sorted(found.families.items())]
-        rows += [_broken_row(p) for p in found.broken]
-        if json_out:
-            return print_json(rows)
-        _print_adapters_table(rows)
-        return None
+    """Add this module's commands to the app."""
+    app.command()(tasks)
+    app.command()(adapters)

@@ -60,119 +60,150 @@ def summary_table(report: Any) -> Table:
     return table
 
 
+TaskOption = Annotated[
+        str, typer.Argument(help="Task name (see `goalbank tasks`) or path to a task .toml.")
+    ]
+IterationsOption = Annotated[
+        int | None, typer.Option(help="At most this many iterations (the iteration budget; the paper ran 3).")
+    ]
+StopRuleOption = Annotated[
+        str | None,
+        typer.Option(
+            help="significance: stop when an iteration's gain on fresh validation seeds is not "
+            "significant (default) | fixed: run all --iterations, as the paper did."
+        ),
+    ]
+MaxRolloutsOption = Annotated[
+        int | None, typer.Option(help="Rollout budget: training rollouts over all iterations.")
+    ]
+MaxSecondsOption = Annotated[
+        float | None, typer.Option(help="Time budget: no new iteration starts after this many seconds.")
+    ]
+StartFromOption = Annotated[
+        str | None,
+        typer.Option(
+            help="best: start from the best of the prompt, its paraphrases, related bank goals and the "
+            "canonical phrase on validation seeds (default) | prompt: start from the prompt."
+        ),
+    ]
+RolloutsOption = Annotated[int | None, typer.Option(help="Rollouts per iteration (N).")]
+PairsOption = Annotated[int | None, typer.Option("--pairs", "-S", help="Pairs per iteration (S).")]
+PairModeOption = Annotated[
+        str | None,
+        typer.Option(help="How pairs are formed: success (sample among successes) | top_bottom (paper)."),
+    ]
+LossOption = Annotated[str | None, typer.Option(help="dpo | ipo | slic | bc.")]
+BetaOption = Annotated[float | None, typer.Option(help="Preference strength (paper 0.6).")]
+LrOption = Annotated[float | None, typer.Option(help="Adam learning rate on the goal.")]
+EpochsOption = Annotated[int | None, typer.Option(help="Full-batch steps per iteration.")]
+EvalEpisodesOption = Annotated[int | None, typer.Option(help="Held-out episodes per split.")]
+EnvsOption = Annotated[int | None, typer.Option(help="Parallel environments.")]
+WorkersOption = Annotated[
+        int | None, typer.Option(help="Environment worker processes (0: in-process).")
+    ]
+PoolOption = Annotated[
+        str | None, typer.Option(help="Worker kind with --workers: process (default) or ray.")
+    ]
+SeedOption = Annotated[int, typer.Option(help="Tuning seed (rollout sampling, pairing).")]
+TagOption = Annotated[
+        str | None, typer.Option(help="Alias to point at the best goal if it beats the prompt.")
+    ]
+StartOption = Annotated[
+        str | None, typer.Option("--from", help="Start from a stored goal instead of the prompt.")
+    ]
+AdapterOptionOption = Annotated[
+        list[str] | None,
+        typer.Option("--adapter-option", "-O", help="key=value for the adapter (e.g. checkpoint)."),
+    ]
+RunDirOption = Annotated[
+        Path | None, typer.Option(help="This run's folder (default: a folder named by the inputs under --runs-root).")
+    ]
+RunsRootOption = Annotated[
+        Path | None,
+        typer.Option(
+            help="Where run folders go (default: $GOALBANK_RUNS, else BANK/runs).",
+            envvar="GOALBANK_RUNS",
+            show_envvar=True,
+        ),
+    ]
+PlotOption = Annotated[Path | None, typer.Option(help="Also write the iteration figure here (PNG).")]
+LabelsOption = Annotated[
+        Path | None,
+        typer.Option(help="Human preference labels (JSONL chosen/rejected) for a people-ranked task."),
+    ]
+AdapterNameOption = Annotated[
+        str | None,
+        typer.Option("--adapter", help="Run the task with another family in the same env (e.g. steve1)."),
+    ]
+
+
+def tune(
+    task: TaskOption,
+    iterations: IterationsOption = None,
+    stop_rule: StopRuleOption = None,
+    max_rollouts: MaxRolloutsOption = None,
+    max_seconds: MaxSecondsOption = None,
+    start_from: StartFromOption = None,
+    rollouts: RolloutsOption = None,
+    pairs: PairsOption = None,
+    pair_mode: PairModeOption = None,
+    loss: LossOption = None,
+    beta: BetaOption = None,
+    lr: LrOption = None,
+    epochs: EpochsOption = None,
+    eval_episodes: EvalEpisodesOption = None,
+    envs: EnvsOption = None,
+    workers: WorkersOption = None,
+    pool: PoolOption = None,
+    seed: SeedOption = 0,
+    tag: TagOption = None,
+    start: StartOption = None,
+    adapter_option: AdapterOptionOption = None,
+    run_dir: RunDirOption = None,
+    runs_root: RunsRootOption = None,
+    plot: PlotOption = None,
+    labels: LabelsOption = None,
+    adapter_name: AdapterNameOption = None,
+    tasks_dir: TasksDirOption = None,
+    bank: BankOption = None,
+    json_out: JsonOption = False,
+) -> None:
+    """Tune TASK's goal with PGT and store every iteration in the bank."""
+    from goalbank.config import TuneConfig
+    from goalbank.registry import get_family
+    from goalbank.tasks import load_task, with_family
+
+    spec = with_family(load_task(task, tasks_dir), adapter_name)
+    family = get_family(spec.family)
+    family.check_ready(spec)  # a missing simulator fails here, before weights or rollouts
+    gb = open_bank(bank)
+    adapter = family.build_adapter(spec, parse_options(adapter_option))
+    overrides = {
+        "iterations": iterations, "stop_rule": stop_rule, "max_rollouts": max_rollouts,
+        "max_seconds": max_seconds, "start_from": start_from, "rollouts": rollouts, "pairs": pairs, "pair_mode": pair_mode,
+        "loss": loss, "beta": beta, "lr": lr, "epochs": epochs, "eval_episodes": eval_episodes,
+        "envs": envs, "workers": workers, "pool": pool, "seed": seed,
+    }
+    cfg = TuneConfig.resolve(adapter, spec.tuning, overrides)
+    where = {"run_dir": run_dir, "runs_root_dir": runs_root}
+    if spec.ranking == "human":  # people rank the rollouts: goalbank.labelled
+        return tune_labelled(spec, adapter, gb, cfg, labels, start, where, json_out)
+    err_console.print(
+        f"tuning [bold]{spec.name}[/] with {adapter.name} ({adapter.fingerprint[:19]}…), "
+        f"prompt {spec.prompt.get('text', spec.prompt.get('path'))!r}, bank {gb.location}"
+    )
+    from goalbank.algorithm import tune as run_tune
+    from goalbank.progress import make_progress
+
+    with make_progress(err_console) as progress:
+        report = run_tune(spec, adapter, gb, cfg, start=start, tag=tag, progress=progress,
+                          log=err_console.print, **where)
+    return print_report(report, plot, json_out)
+
+
 def register(app: typer.Typer) -> None:
-    @app.command()
-    def tune(
-        task: Annotated[
-            str, typer.Argument(help="Task name (see `goalbank tasks`) or path to a task .toml.")
-        ],
-        iterations: Annotated[
-            int | None, typer.Option(help="At most this many iterations (the iteration budget; the paper ran 3).")
-        ] = None,
-        stop_rule: Annotated[
-            str | None,
-            typer.Option(
-                help="significance: stop when an iteration's gain on fresh validation seeds is not "
-                "significant (default) | fixed: run all --iterations, as the paper did."
-            ),
-        ] = None,
-        max_rollouts: Annotated[
-            int | None, typer.Option(help="Rollout budget: training rollouts over all iterations.")
-        ] = None,
-        max_seconds: Annotated[
-            float | None, typer.Option(help="Time budget: no new iteration starts after this many seconds.")
-        ] = None,
-        start_from: Annotated[
-            str | None,
-            typer.Option(
-                help="best: start from the best of the prompt, its paraphrases, related bank goals and the "
-                "canonical phrase on validation seeds (default) | prompt: start from the prompt."
-            ),
-        ] = None,
-        rollouts: Annotated[int | None, typer.Option(help="Rollouts per iteration (N).")] = None,
-        pairs: Annotated[int | None, typer.Option("--pairs", "-S", help="Pairs per iteration (S).")] = None,
-        pair_mode: Annotated[
-            str | None,
-            typer.Option(help="How pairs are formed: success (sample among successes) | top_bottom (paper)."),
-        ] = None,
-        loss: Annotated[str | None, typer.Option(help="dpo | ipo | slic | bc.")] = None,
-        beta: Annotated[float | None, typer.Option(help="Preference strength (paper 0.6).")] = None,
-        lr: Annotated[float | None, typer.Option(help="Adam learning rate on the goal.")] = None,
-        epochs: Annotated[int | None, typer.Option(help="Full-batch steps per iteration.")] = None,
-        eval_episodes: Annotated[int | None, typer.Option(help="Held-out episodes per split.")] = None,
-        envs: Annotated[int | None, typer.Option(help="Parallel environments.")] = None,
-        workers: Annotated[
-            int | None, typer.Option(help="Environment worker processes (0: in-process).")
-        ] = None,
-        pool: Annotated[
-            str | None, typer.Option(help="Worker kind with --workers: process (default) or ray.")
-        ] = None,
-        seed: Annotated[int, typer.Option(help="Tuning seed (rollout sampling, pairing).")] = 0,
-        tag: Annotated[
-            str | None, typer.Option(help="Alias to point at the best goal if it beats the prompt.")
-        ] = None,
-        start: Annotated[
-            str | None, typer.Option("--from", help="Start from a stored goal instead of the prompt.")
-        ] = None,
-        adapter_option: Annotated[
-            list[str] | None,
-            typer.Option("--adapter-option", "-O", help="key=value for the adapter (e.g. checkpoint)."),
-        ] = None,
-        run_dir: Annotated[
-            Path | None, typer.Option(help="This run's folder (default: a folder named by the inputs under --runs-root).")
-        ] = None,
-        runs_root: Annotated[
-            Path | None,
-            typer.Option(
-                help="Where run folders go (default: $GOALBANK_RUNS, else BANK/runs).",
-                envvar="GOALBANK_RUNS",
-                show_envvar=True,
-            ),
-        ] = None,
-        plot: Annotated[Path | None, typer.Option(help="Also write the iteration figure here (PNG).")] = None,
-        labels: Annotated[
-            Path | None,
-            typer.Option(help="Human preference labels (JSONL chosen/rejected) for a people-ranked task."),
-        ] = None,
-        adapter_name: Annotated[
-            str | None,
-            typer.Option("--adapter", help="Run the task with another family in the same env (e.g. steve1)."),
-        ] = None,
-        tasks_dir: TasksDirOption = None,
-        bank: BankOption = None,
-        json_out: JsonOption = False,
-    ) -> None:
-        """Tune TASK's goal with PGT and store every iteration in the bank."""
-        from goalbank.config import TuneConfig
-        from goalbank.registry import get_family
-        from goalbank.tasks import load_task, with_family
-
-        spec = with_family(load_task(task, tasks_dir), adapter_name)
-        family = get_family(spec.family)
-        family.check_ready(spec)  # a missing simulator fails here, before weights or rollouts
-        gb = open_bank(bank)
-        adapter = family.build_adapter(spec, parse_options(adapter_option))
-        overrides = {
-            "iterations": iterations, "stop_rule": stop_rule, "max_rollouts": max_rollouts,
-            "max_seconds": max_seconds, "start_from": start_from, "rollouts": rollouts, "pairs": pairs, "pair_mode": pair_mode,
-            "loss": loss, "beta": beta, "lr": lr, "epochs": epochs, "eval_episodes": eval_episodes,
-            "envs": envs, "workers": workers, "pool": pool, "seed": seed,
-        }
-        cfg = TuneConfig.resolve(adapter, spec.tuning, overrides)
-        where = {"run_dir": run_dir, "runs_root_dir": runs_root}
-        if spec.ranking == "human":  # people rank the rollouts: goalbank.labelled
-            return tune_labelled(spec, adapter, gb, cfg, labels, start, where, json_out)
-        err_console.print(
-            f"tuning [bold]{spec.name}[/] with {adapter.name} ({adapter.fingerprint[:19]}…), "
-            f"prompt {spec.prompt.get('text', spec.prompt.get('path'))!r}, bank {gb.location}"
-        )
-        from goalbank.algorithm import tune as run_tune
-        from goalbank.progress import make_progress
-
-        with make_progress(err_console) as progress:
-            report = run_tune(spec, adapter, gb, cfg, start=start, tag=tag, progress=progress,
-                              log=err_console.print, **where)
-        return print_report(report, plot, json_out)
+    """Add this module's commands to the app."""
+    app.command()(tune)
 
 
 def tune_labelled(spec: Any, adapter: Any, gb: Any, cfg: Any, labels: Path | None, start: str | None,
@@ -207,86 +238,89 @@ def print_report(report: Any, plot: Path | None, json_out: bool) -> None:
     return None
 
 
+def sequence(
+    tasks: Annotated[list[str], typer.Argument(help="Tasks to learn, in order.")],
+    baseline: Annotated[
+        bool, typer.Option(help="Also run sequential full fine-tuning (the paper's NCL).")
+    ] = False,
+    finetune_lr: Annotated[
+        float, typer.Option(help="Learning rate of the full fine-tuning baseline.")
+    ] = 1e-4,
+    split: Annotated[str, typer.Option(help="Split the matrix is measured on.")] = "id",
+    episodes: Annotated[int, typer.Option(help="Episodes per matrix cell.")] = 500,
+    iterations: Annotated[int | None, typer.Option(help="PGT iterations per task.")] = None,
+    rollouts: Annotated[int | None, typer.Option(help="Rollouts per iteration.")] = None,
+    epochs: Annotated[int | None, typer.Option(help="Optimiser steps per iteration.")] = None,
+    eval_episodes: Annotated[
+        int | None, typer.Option(help="Held-out episodes per split in each tune.")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Tuning seed.")] = 0,
+    adapter_option: Annotated[
+        list[str] | None,
+        typer.Option("--adapter-option", "-O", help="key=value for the adapter (e.g. checkpoint)."),
+    ] = None,
+    output: Annotated[
+        Path | None, typer.Option(help="Folder for cl.json and cl.png (default: BANK/runs/sequence-…).")
+    ] = None,
+    tasks_dir: TasksDirOption = None,
+    bank: BankOption = None,
+    json_out: JsonOption = False,
+) -> None:
+    """Learn TASKS in order; after each stage re-evaluate all of them (continual-learning matrix)."""
+    from goalbank.config import TuneConfig
+    from goalbank.continual import plot_matrices, run_goalbank_sequence
+    from goalbank.errors import GoalbankError
+    from goalbank.fileio import stable_digest, write_json
+    from goalbank.progress import make_progress
+    from goalbank.registry import get_family
+    from goalbank.run_folder import runs_root
+    from goalbank.tasks import load_task
+
+    specs = [load_task(t, tasks_dir) for t in tasks]
+    families = {s.family for s in specs}
+    if len(families) != 1 or len(set(tasks)) != len(tasks):
+        raise GoalbankError(
+            "a sequence needs distinct tasks of one policy family",
+            hint=f"got families {sorted(families)}",
+        )
+    family = get_family(specs[0].family)
+    family.require()
+    gb = open_bank(bank)
+    options = parse_options(adapter_option)
+    adapter = family.build_adapter(specs[0], options)
+    overrides = {"iterations": iterations, "rollouts": rollouts, "epochs": epochs,
+                 "eval_episodes": eval_episodes, "seed": seed}
+    cfg = TuneConfig.resolve(adapter, specs[0].tuning, overrides)
+    out = output or runs_root(gb) / f"sequence-{stable_digest([tasks, cfg.to_dict(), baseline])}"
+    with make_progress(err_console) as progress:
+        matrices = [run_goalbank_sequence(specs, adapter, gb, cfg, split=split, episodes=episodes,
+                                          progress=progress, log=err_console.print)]
+        if baseline:
+            from goalbank.baselines.full_finetune import run_finetune_sequence
+
+            fresh = family.build_adapter(specs[0], options)  # fine-tuning overwrites its weights
+            matrices.append(run_finetune_sequence(specs, fresh, cfg, lr=finetune_lr, split=split,
+                                                  episodes=episodes, progress=progress))
+    result = {
+        "split": split,
+        "episodes": episodes,
+        "tune": cfg.to_dict(),
+        "finetune_lr": finetune_lr,
+        "methods": [m.to_dict() for m in matrices],
+    }
+    write_json(Path(out) / "cl.json", result)
+    png = plot_matrices(matrices, Path(out) / "cl.png")
+    if json_out:
+        return print_json({**result, "output": str(out), "plot": str(png) if png else None})
+    for m in matrices:
+        print_matrix(m, split)
+    console.print(f"wrote {Path(out) / 'cl.json'}" + (f" and {png}" if png else ""))
+    return None
+
+
 def register_sequence(app: typer.Typer) -> None:
-    @app.command()
-    def sequence(
-        tasks: Annotated[list[str], typer.Argument(help="Tasks to learn, in order.")],
-        baseline: Annotated[
-            bool, typer.Option(help="Also run sequential full fine-tuning (the paper's NCL).")
-        ] = False,
-        finetune_lr: Annotated[
-            float, typer.Option(help="Learning rate of the full fine-tuning baseline.")
-        ] = 1e-4,
-        split: Annotated[str, typer.Option(help="Split the matrix is measured on.")] = "id",
-        episodes: Annotated[int, typer.Option(help="Episodes per matrix cell.")] = 500,
-        iterations: Annotated[int | None, typer.Option(help="PGT iterations per task.")] = None,
-        rollouts: Annotated[int | None, typer.Option(help="Rollouts per iteration.")] = None,
-        epochs: Annotated[int | None, typer.Option(help="Optimiser steps per iteration.")] = None,
-        eval_episodes: Annotated[
-            int | None, typer.Option(help="Held-out episodes per split in each tune.")
-        ] = None,
-        seed: Annotated[int, typer.Option(help="Tuning seed.")] = 0,
-        adapter_option: Annotated[
-            list[str] | None,
-            typer.Option("--adapter-option", "-O", help="key=value for the adapter (e.g. checkpoint)."),
-        ] = None,
-        output: Annotated[
-            Path | None, typer.Option(help="Folder for cl.json and cl.png (default: BANK/runs/sequence-…).")
-        ] = None,
-        tasks_dir: TasksDirOption = None,
-        bank: BankOption = None,
-        json_out: JsonOption = False,
-    ) -> None:
-        """Learn TASKS in order; after each stage re-evaluate all of them (continual-learning matrix)."""
-        from goalbank.config import TuneConfig
-        from goalbank.continual import plot_matrices, run_goalbank_sequence
-        from goalbank.errors import GoalbankError
-        from goalbank.fileio import stable_digest, write_json
-        from goalbank.progress import make_progress
-        from goalbank.registry import get_family
-        from goalbank.run_folder import runs_root
-        from goalbank.tasks import load_task
-
-        specs = [load_task(t, tasks_dir) for t in tasks]
-        families = {s.family for s in specs}
-        if len(families) != 1 or len(set(tasks)) != len(tasks):
-            raise GoalbankError(
-                "a sequence needs distinct tasks of one policy family",
-                hint=f"got families {sorted(families)}",
-            )
-        family = get_family(specs[0].family)
-        family.require()
-        gb = open_bank(bank)
-        options = parse_options(adapter_option)
-        adapter = family.build_adapter(specs[0], options)
-        overrides = {"iterations": iterations, "rollouts": rollouts, "epochs": epochs,
-                     "eval_episodes": eval_episodes, "seed": seed}
-        cfg = TuneConfig.resolve(adapter, specs[0].tuning, overrides)
-        out = output or runs_root(gb) / f"sequence-{stable_digest([tasks, cfg.to_dict(), baseline])}"
-        with make_progress(err_console) as progress:
-            matrices = [run_goalbank_sequence(specs, adapter, gb, cfg, split=split, episodes=episodes,
-                                              progress=progress, log=err_console.print)]
-            if baseline:
-                from goalbank.baselines.full_finetune import run_finetune_sequence
-
-                fresh = family.build_adapter(specs[0], options)  # fine-tuning overwrites its weights
-                matrices.append(run_finetune_sequence(specs, fresh, cfg, lr=finetune_lr, split=split,
-                                                      episodes=episodes, progress=progress))
-        result = {
-            "split": split,
-            "episodes": episodes,
-            "tune": cfg.to_dict(),
-            "finetune_lr": finetune_lr,
-            "methods": [m.to_dict() for m in matrices],
-        }
-        write_json(Path(out) / "cl.json", result)
-        png = plot_matrices(matrices, Path(out) / "cl.png")
-        if json_out:
-            return print_json({**result, "output": str(out), "plot": str(png) if png else None})
-        for m in matrices:
-            print_matrix(m, split)
-        console.print(f"wrote {Path(out) / 'cl.json'}" + (f" and {png}" if png else ""))
-        return None
+    """Add this module's commands to the app."""
+    app.command()(sequence)
 
 
 def print_matrix(m: Any, split: str) -> None:

@@ -142,16 +142,18 @@ def optimize(
     progress: Any = None,
     label: str = "goal",
     first_epoch: int = 0,
+    logps: PairLogps | None = None,
 ) -> OptimizeResult:
     """Minimise the preference loss over `trainable`, keeping the best snapshot on held-out pairs.
 
     Epochs are numbered from `first_epoch` (a continuation of an earlier run from its last
-    checkpoint); the reference of the loss is always the trainable's reference."""
+    checkpoint) with the first run's `logps`; the loss's reference is always the trainable's."""
     if len(pairs) == 0:
         raise GoalbankError("no preference pairs to tune on", hint="collect more rollouts")
     loss_cfg = cfg.loss_config()
     train, held = split_pairs(pairs, cfg)
-    logps = PairLogps(trainable, adapter, trajectories, pairs, cfg)
+    # a continuation passes the first run's: its feature cache and reference log-probs still hold
+    logps = logps or PairLogps(trainable, adapter, trajectories, pairs, cfg)
     opt = torch.optim.Adam(trainable.parameters(), lr=cfg.lr)
     history: list[dict[str, float]] = []
     best: tuple[float, int, Any] = (math.inf, first_epoch, trainable.reference())
@@ -234,4 +236,4 @@ def tune_offline(
     return optimize_goal(adapter, trajectories, pairs, g_ref, cfg, progress=progress)
 
 
-__all__ = ["STOP_REASONS", "OptimizeResult", "optimize", "optimize_goal", "tune_offline"]
+__all__ = ["STOP_REASONS", "OptimizeResult", "PairLogps", "optimize", "optimize_goal", "tune_offline"]

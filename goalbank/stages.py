@@ -24,7 +24,7 @@ import torch
 from goalbank.config import TuneConfig
 from goalbank.envs import env_factory
 from goalbank.evaluate import SplitResult, evaluate_goal
-from goalbank.optimize import OptimizeResult, optimize
+from goalbank.optimize import OptimizeResult, PairLogps, optimize
 from goalbank.pairs import Pairs, load_labelled_pairs, select_success, select_top_bottom
 from goalbank.pools import make_pool
 from goalbank.progress import bar
@@ -166,10 +166,10 @@ def pair_stage(source: PairSource, collected: Collected, seed: int) -> Pairs:
 
 def optimise_stage(
     ctx: TuningContext, trainable: Trainable, collected: Collected, pairs: Pairs, label: str = "goal",
-    first_epoch: int = 0,
+    first_epoch: int = 0, logps: PairLogps | None = None,
 ) -> OptimizeResult:
     return optimize(trainable, ctx.adapter, collected.trajectories, pairs, ctx.cfg,
-                    progress=ctx.progress, label=label, first_epoch=first_epoch)
+                    progress=ctx.progress, label=label, first_epoch=first_epoch, logps=logps)
 
 
 def optimise_select_gate(
@@ -180,14 +180,15 @@ def optimise_select_gate(
     checkpoint of a run that used all its epochs, optimise another block from it (up to
     `max_epochs` in all): a step limit never ends an improving iteration by itself."""
     cfg = ctx.cfg
-    opt = optimise_stage(ctx, trainable, collected, pairs, label)
+    logps = PairLogps(trainable, ctx.adapter, collected.trajectories, pairs, cfg)  # once per iteration
+    opt = optimise_stage(ctx, trainable, collected, pairs, label, logps=logps)
     verdict = select_and_gate(ctx, trainable, opt, val, iteration)
     while cfg.max_epochs and verdict.selection and opt.stop_reason == "max_epochs":
         last = max(opt.checkpoints)
         if verdict.selection["epoch"] != last or last + cfg.epochs > cfg.max_epochs:
             break
         trainable.resume_from(opt.checkpoints[last])
-        opt = opt.extended(optimise_stage(ctx, trainable, collected, pairs, label, first_epoch=last))
+        opt = opt.extended(optimise_stage(ctx, trainable, collected, pairs, label, first_epoch=last, logps=logps))
         verdict = select_and_gate(ctx, trainable, opt, val, iteration)
     return opt, verdict
 

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import torch
 
-from goalbank.bank.bundle import BUNDLE_FORMAT, MANIFEST, import_bundle
+from goalbank.bank.bundle import BUNDLE_FORMAT, MANIFEST, import_bundle, write_tar
 from goalbank.bank.storage import MemoryStorage
 from goalbank.bank.store import MARKER, GoalBank
 from goalbank.errors import (
@@ -165,11 +165,7 @@ def test_export_to_a_missing_folder_is_a_clean_cli_error(tmp_path: Path) -> None
 
 # ---------------------------------------------------------------- holes 2 and 3: bundles as a whole
 def _tar(path: Path, members: list[tuple[str, bytes]]) -> Path:
-    with tarfile.open(path, "w") as tar:
-        for name, data in members:
-            info = tarfile.TarInfo(name)
-            info.size = len(data)
-            tar.addfile(info, io.BytesIO(data))
+    write_tar(path, members)
     return path
 
 

@@ -66,7 +66,7 @@ def export_bundle(bank: GoalBank, tasks: list[str], output: str | os.PathLike[st
         "signatures": signatures,
         "aliases": {t: bank.aliases(t) for t in tasks},
     }
-    _write_tar(Path(output), [(MANIFEST, json.dumps(manifest, indent=1).encode()), *blobs])
+    write_tar(Path(output), [(MANIFEST, json.dumps(manifest, indent=1).encode()), *blobs])
     return manifest
 
 
@@ -94,8 +94,9 @@ def _export_signatures(bank: GoalBank, versions: set[tuple[str, int]], blobs: li
     return out
 
 
-def _write_tar(out: Path, members: list[tuple[str, bytes]]) -> None:
-    """Write the bundle beside its destination, then rename: never a half-written bundle."""
+def write_tar(out: Path, members: list[tuple[str, bytes]]) -> None:
+    """Write `members` as a tar beside its destination, then rename: never a half-written bundle
+    (also how tests and the adversarial benchmark build hand-made bundles)."""
     if not out.parent.is_dir():
         raise NotFoundError(
             f"cannot write {out}: the folder {out.parent} does not exist",
