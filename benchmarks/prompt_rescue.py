@@ -43,6 +43,8 @@ from goalbank.tasks import load_task
 POOR_TASKS = [  # committed with their phrasings before scoring (adapters/babyai/tasks)
     "pickup_yellow_key", "pickup_red_box", "pickup_grey_ball", "pickup_green_ball", "pickup_blue_key",
     "pickup_grey_box", "pickup_purple_key", "goto_yellow_ball", "goto_green_box", "goto_purple_key",
+    # second batch, written and committed before any was scored (5 of the first 10 scored below 0.10)
+    "pickup_red_key", "pickup_blue_ball", "pickup_purple_box", "pickup_yellow_ball",
 ]  # fmt: skip
 CEILING_TASKS = ["goto_grey_key", "pickup_green_key"]  # shipped earlier, prompts near the ceiling
 POOR_BELOW, CEILING_FROM = 0.10, 0.95
