@@ -69,8 +69,9 @@ IterationsOption = Annotated[
 StopRuleOption = Annotated[
         str | None,
         typer.Option(
-            help="significance: stop when an iteration's gain on fresh validation seeds is not "
-            "significant (default) | fixed: run all --iterations, as the paper did."
+            help="significance: stop when the last stop_patience (2) iterations together gained "
+            "nothing significant on fresh validation seeds (default) | fixed: run all --iterations, "
+            "as the paper did."
         ),
     ]
 MaxRolloutsOption = Annotated[

@@ -28,6 +28,7 @@ import torch
 from goalbank.config import TuneConfig
 from goalbank.errors import IncompatibleGoalError, NoPreferenceSignalError
 from goalbank.evaluate import SplitResult
+from goalbank.pools.run_pools import RunPools
 from goalbank.preflight import goal_effect, preflight_message
 from goalbank.protocol import PolicyAdapter
 from goalbank.records import goal_sha256
@@ -171,31 +172,31 @@ def budget_left(cfg: TuneConfig, started: float, rollouts_used: int, it: int) ->
     return None
 
 
-def no_gain(ctx: TuningContext, step: IterationResult) -> str | None:
-    """Why `step` brought no significant gain (None: it did, or the rule is `fixed`)."""
-    r = step.record
-    if ctx.cfg.stop_rule == "fixed":
-        return None
-    if not step.accepted:
-        return f"iteration {r['iteration']} changed nothing ({r['outcome']})"
-    t = r.get("gain_test")
-    if t is not None and not t["significant"]:
-        d = t["diff"]
-        return (f"iteration {r['iteration']}'s gain on {t['episodes']} fresh validation seeds is not significant "
-                f"({d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}], p={t['p']:.2g})")
-    return None
+def window_test(ctx: TuningContext, fresh: ValidationScores, before: torch.Tensor, after: torch.Tensor,
+                first: int, last: int) -> dict[str, Any] | None:
+    """The gain of iterations `first`..`last` together: the goal after them against the goal
+    before them, on the stop test's fresh seeds (both usually cached from the gain tests)."""
+    test = gain_test(GoalTrainable(ctx.adapter, before, ctx.cfg), after, fresh, label="stop test")
+    return None if test is None else {**test, "iterations": [first, last]}
 
 
 def keep_going(ctx: TuningContext, steps: list[IterationResult]) -> str | None:
-    """Why the loop stops after the last step under the stop rule (None: go on): nothing left
-    to prefer, or `stop_patience` iterations in a row without a significant gain."""
+    """Why the loop stops after the last step (None: go on): nothing left to prefer, or the
+    last `stop_patience` iterations together brought no significant gain on fresh seeds.
+
+    Testing the window's gain, not each iteration's, is what keeps a poor prompt going: from 2%
+    success one iteration may add a point or two, which 300 episodes cannot detect, while two
+    iterations compound into a gain they can (issue 12's runs stopped at 0.05 on the old rule)."""
     if steps[-1].record["outcome"] == "all_succeeded":
         return "every rollout succeeded: nothing left to prefer"
-    recent = [no_gain(ctx, s) for s in steps[-ctx.cfg.stop_patience :]]
-    if len(recent) == ctx.cfg.stop_patience and all(recent):
-        n = ctx.cfg.stop_patience
-        return recent[-1] + ("" if n == 1 else f" ({n} iterations in a row without a significant gain)")
-    return None
+    t = steps[-1].record.get("window_test")
+    if ctx.cfg.stop_rule == "fixed" or t is None or t["significant"]:
+        return None
+    a, b = t["iterations"]
+    span = f"iteration {b}" if a == b else f"iterations {a}-{b} together"
+    d = t["diff"]
+    return (f"{span} gained {d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}] on {t['episodes']} fresh validation "
+            f"seeds ({t['reference']:.3f} -> {t['candidate']:.3f}, p={t['p']:.2g}): not significant")
 
 
 def run_iterations(ctx: TuningContext, run: RunFolder, goal: torch.Tensor, report: TuneReport) -> list[IterationResult]:
@@ -203,7 +204,9 @@ def run_iterations(ctx: TuningContext, run: RunFolder, goal: torch.Tensor, repor
     val = ValidationScores(ctx)
     fresh = ValidationScores(ctx, offset=ctx.cfg.val_episodes, n=ctx.cfg.stop_episodes)
     steps: list[IterationResult] = []
+    goals = [goal]  # goals[i]: the goal before iteration i + 1
     started, used, label = time.monotonic(), 0, goal_label(ctx.spec.name, None, goal)
+    patience = ctx.cfg.stop_patience
     for it in range(1, ctx.cfg.iterations + 2):
         if (why := budget_left(ctx.cfg, started, used, it)) is not None:
             report.stopped = why
@@ -219,9 +222,12 @@ def run_iterations(ctx: TuningContext, run: RunFolder, goal: torch.Tensor, repor
                     raise
                 report.stopped = f"stopped before iteration {it}: {e.message}"
                 break
+            if ctx.cfg.stop_rule == "significance" and it >= patience:
+                step.record["window_test"] = window_test(ctx, fresh, goals[it - patience], step.goal, it - patience + 1, it)
             folder.finish(step.record, step.goal)
             ctx.log(iteration_line(step.record))
         steps.append(step)
+        goals.append(step.goal)
         used += step.record["n_rollouts"]
         goal, label = step.goal, f"{ctx.spec.name} after iteration {it}"
         if (why := keep_going(ctx, steps)) is not None:
@@ -249,25 +255,26 @@ def tune(
     g0, parent = start_goal(spec, adapter, bank, start)
     run = open_run(ctx, bank, g0, start, run_dir, runs_root_dir)
     report = TuneReport(task=spec.name, adapter=adapter.name, run_dir=str(run.path))
-    report.baseline = cached_evaluation(ctx, run, "baseline", g0, "prompt" if start is None else start)
-    first = g0
-    if start is None:
-        report.preflight = cached(run, "preflight.json", lambda: goal_effect(ctx, g0, report.baseline["id"]))
-        if (message := preflight_message(report.preflight)) is not None:
-            report.notes.append(message)
-            ctx.log(f"[yellow]{message}[/]")
-        choice = cached_start(ctx, bank, run, g0)
-        report.start, first = choice.to_dict(), choice.goal
-        if choice.source != "prompt":
-            ctx.log(f"starting from {choice.label}: {choice.evidence_line()}")
-    steps = run_iterations(ctx, run, first, report)
-    for step in steps:
-        report.notes += [step.record["note"]] if step.record.get("note") else []
-    if report.stopped:
-        report.notes.append(f"stopped: {report.stopped}")
-    if start is None:  # the baseline version, whatever the iterations decided
-        report.prompt_version = parent = store_prompt_goal(bank, ctx, g0, report.baseline)
-    store_accepted(bank, ctx, run, report, steps, parent)
+    with RunPools(spec, cfg.envs, cfg.workers, cfg.pool) as ctx.pools:  # one pool per split for the run
+        report.baseline = cached_evaluation(ctx, run, "baseline", g0, "prompt" if start is None else start)
+        first = g0
+        if start is None:
+            report.preflight = cached(run, "preflight.json", lambda: goal_effect(ctx, g0, report.baseline["id"]))
+            if (message := preflight_message(report.preflight)) is not None:
+                report.notes.append(message)
+                ctx.log(f"[yellow]{message}[/]")
+            choice = cached_start(ctx, bank, run, g0)
+            report.start, first = choice.to_dict(), choice.goal
+            if choice.source != "prompt":
+                ctx.log(f"starting from {choice.label}: {choice.evidence_line()}")
+        steps = run_iterations(ctx, run, first, report)
+        for step in steps:
+            report.notes += [step.record["note"]] if step.record.get("note") else []
+        if report.stopped:
+            report.notes.append(f"stopped: {report.stopped}")
+        if start is None:  # the baseline version, whatever the iterations decided
+            report.prompt_version = parent = store_prompt_goal(bank, ctx, g0, report.baseline)
+        store_accepted(bank, ctx, run, report, steps, parent)
     if tag is not None:
         from goalbank.tagging import tag_if_better
 
@@ -376,6 +383,8 @@ def iteration_line(r: dict[str, Any]) -> str:
     if t := r.get("gain_test"):
         d = t["diff"]
         line += f", validation gain {d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}] ({t['reference']:.3f} -> {t['candidate']:.3f})"
+    if (w := r.get("window_test")) and w["iterations"][0] != w["iterations"][1]:
+        line += f", iterations {w['iterations'][0]}-{w['iterations'][1]} {w['diff']['mean']:+.3f}"
     return line
 
 

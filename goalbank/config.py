@@ -106,7 +106,7 @@ class TuneConfig:
     iterations: int = 10  # at most this many iterations (the paper ran a fixed 3: stop_rule="fixed")
     stop_rule: str = "significance"  # keep going while the last gain is significant | "fixed"
     stop_alpha: float = 0.05  # the significance level of that test
-    stop_patience: int = 2  # stop after this many iterations in a row without a significant gain
+    stop_patience: int = 2  # stop when this many last iterations together gained nothing significant
     stop_episodes: int = 300  # fresh validation seeds for the stop test (after the selection seeds)
     max_rollouts: int | None = None  # total training rollouts over all iterations (None: no limit)
     max_seconds: float | None = None  # wall time; no new iteration starts after it (None: no limit)

@@ -118,10 +118,16 @@ def evaluate_goal(
     progress: Progress | None = None,
     label: str = "",
     offset: int = 0,
+    pools: Any = None,
 ) -> SplitResult:
-    """The goal on `episodes` seeds of `split` from `offset` (salt "eval": paired across goals)."""
+    """The goal on `episodes` seeds of `split` from `offset` (salt "eval": paired across goals).
+
+    With `pools` (a goalbank.pools.run_pools.RunPools) the run's open pool is used and left
+    open; otherwise a pool is built for this call and closed after it."""
     seeds = spec.split(split).seeds.seeds(episodes, offset=offset)
-    env_pool = make_pool(env_factory(spec, split, adapter), min(envs, len(seeds)), workers, pool)
+    own = pools is None
+    env_pool = make_pool(env_factory(spec, split, adapter), min(envs, len(seeds)), workers, pool) if own \
+        else pools.get(split, adapter)
     try:
         with bar(progress, f"eval {label or spec.name} [{split}]", len(seeds)) as advance:
             _, outcomes = collect(
@@ -137,7 +143,8 @@ def evaluate_goal(
                 progress=advance,
             )
     finally:
-        env_pool.close()
+        if own:
+            env_pool.close()
     values = outcome_values(spec, outcomes)
     return SplitResult(
         split=split,

@@ -113,10 +113,23 @@ class Pairs:
                 hint="collect more rollouts or set holdout to 0",
             )
         n_hold = min(max(1, round(holdout_frac * n)), n - 1)
-        perm = np.random.default_rng(seed).permutation(n)
-        held = sorted(int(i) for i in perm[:n_hold])
-        train = sorted(int(i) for i in perm[n_hold:])
-        return self._subset(train), self._subset(held)
+        # pairs sharing a winner stay on one side, so held-out pairs never test a memorised winner
+        groups: dict[int, list[int]] = {}
+        for i, c in enumerate(self.chosen):
+            groups.setdefault(c, []).append(i)
+        order = list(groups.values())
+        perm = np.random.default_rng(seed).permutation(len(order))
+        held: list[int] = []
+        for g in perm:
+            if len(held) >= n_hold:
+                break
+            if len(held) + len(order[g]) < n:
+                held += order[g]
+        if not held:  # one winner in every pair: hold out pairs themselves
+            held = [int(i) for i in np.random.default_rng(seed).permutation(n)[:n_hold]]
+        held_set = set(held)
+        train = [i for i in range(n) if i not in held_set]
+        return self._subset(train), self._subset(sorted(held_set))
 
     def _subset(self, idx: Sequence[int]) -> Pairs:
         return Pairs(
@@ -185,8 +198,12 @@ def select_top_bottom(scores: Sequence[float], s: int, seed: int) -> Pairs:
 
 
 def select_success(successes: Sequence[bool], s: int, seed: int) -> Pairs:
-    """Binary-success pairs: S = min(s, #successes, #failures) winners and losers, each drawn uniformly
-    without replacement (seeded), paired in draw order, so pairing is random too."""
+    """Binary-success pairs, drawn uniformly without replacement (seeded).
+
+    With at least S successes and failures: S winners and S losers, paired in draw order. With
+    fewer successes (a poor prompt), every success is a winner and each is paired with
+    ceil(S / #successes) distinct losers, so the loss still sees about S pairs and far more of
+    the failures than one loser per winner would show it (measured in docs/tasks.md)."""
     _check_s(s)
     flags: list[bool] = []
     for i, v in enumerate(successes):
@@ -208,13 +225,21 @@ def select_success(successes: Sequence[bool], s: int, seed: int) -> Pairs:
             hint="the goal already solves this task; evaluate on harder seeds, use graded scores with "
             "select_top_bottom, or collect more rollouts",
         )
-    k = min(int(s), succ.size, fail.size)
     rng = np.random.default_rng(seed)
+    winners = min(int(s), succ.size)
+    per_winner = min(-(-int(s) // winners), fail.size)  # ceil(S / winners), at most every failure
+    k = min(winners, fail.size) if per_winner == 1 else winners
     chosen = rng.choice(succ, size=k, replace=False)
-    rejected = rng.choice(fail, size=k, replace=False)
+    if per_winner == 1:
+        pairs_c, pairs_r = [int(i) for i in chosen], [int(i) for i in rng.choice(fail, size=k, replace=False)]
+    else:  # winner j meets losers j*m .. j*m+m-1 of one shuffled list (wrapping): distinct per winner
+        losers = rng.permutation(fail)
+        order = [(m, j) for m in range(per_winner) for j in range(k)][: int(s)]  # round by round, S in all
+        pairs_c = [int(chosen[j]) for m, j in order]
+        pairs_r = [int(losers[(j * per_winner + m) % fail.size]) for m, j in order]
     return Pairs(
-        chosen=tuple(int(i) for i in chosen),
-        rejected=tuple(int(i) for i in rejected),
+        chosen=tuple(pairs_c),
+        rejected=tuple(pairs_r),
         mode="success",
         n_candidates_chosen=int(succ.size),
         n_candidates_rejected=int(fail.size),

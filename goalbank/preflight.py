@@ -32,7 +32,7 @@ def goal_effect(ctx: TuningContext, goal: Any, base: SplitResult) -> dict[str, A
     c = ctx.cfg
     for name, g in ctx.adapter.contrast_goals(goal, ctx.spec.prompt).items():
         values[name] = evaluate_goal(ctx.adapter, ctx.spec, g, "id", n, envs=c.envs, workers=c.workers,
-                                     pool=c.pool, progress=ctx.progress, label=name).values
+                                     pool=c.pool, progress=ctx.progress, label=name, pools=ctx.pools).values
     out: dict[str, Any] = {"episodes": n, "prompt": float(values["prompt"].mean()), "contrasts": {}}
     for name, v in values.items():
         if name != "prompt":

@@ -22,6 +22,7 @@ import torch
 from goalbank.errors import GoalbankError
 from goalbank.protocol import PolicyAdapter, Trajectory
 from goalbank.records import RolloutSet
+from goalbank.threads import ThreadChooser, restored_threads
 
 
 def action_generator(seed: int, salt: str) -> torch.Generator:
@@ -80,8 +81,10 @@ class CollectRequest:
 class SlotRunner:
     """Keeps every env slot busy with the next seed, and batches the policy over the slots."""
 
-    def __init__(self, adapter: PolicyAdapter, pool: Any, goal: torch.Tensor, req: CollectRequest) -> None:
+    def __init__(self, adapter: PolicyAdapter, pool: Any, goal: torch.Tensor, req: CollectRequest,
+                 threads: ThreadChooser | None = None) -> None:
         self.adapter, self.pool, self.goal, self.req = adapter, pool, goal.detach(), req
+        self.threads = threads or ThreadChooser.for_rollouts(getattr(pool, "workers", 0))
         n = pool.num_envs
         self.state = adapter.initial_state(n)
         self.running: list[RunningEpisode | None] = [None] * n
@@ -103,7 +106,8 @@ class SlotRunner:
         gens = None
         if not self.req.deterministic:
             gens = [r.generator if r is not None else torch.Generator() for r in self.running]
-        out = a.act(batch, self.state, self.goal, gens)
+        with self.threads.step():
+            out = a.act(batch, self.state, self.goal, gens)
         self.state = out.state
         res = self.pool.step([a.env_action(out.actions, i) if r else None for i, r in enumerate(self.running)])
         ended = []
@@ -156,7 +160,7 @@ def collect(
     runner = SlotRunner(adapter, pool, goal, req)
     for slot in range(min(pool.num_envs, len(queue))):
         runner.start(slot, queue.pop())
-    with torch.no_grad():
+    with torch.no_grad(), restored_threads():
         while runner.busy():
             for slot, ep in runner.step():
                 ret = float(np.asarray(ep.rewards, dtype=np.float32).sum())  # as Trajectory.ret sums it

@@ -45,6 +45,7 @@ class TuningContext:
     cfg: TuneConfig
     progress: Any = None
     log: Callable[[str], None] = print
+    pools: Any = None  # the run's open env pools (goalbank.pools.run_pools.RunPools), if any
 
 
 # ----------------------------------------------------------------------------- collect
@@ -96,7 +97,9 @@ def collect_stage(
     """Roll out `goal` (with `adapter`, default the run's) on training `seeds`, recording episodes."""
     adapter = adapter or ctx.adapter
     cfg = ctx.cfg
-    pool = make_pool(env_factory(ctx.spec, "train", adapter), min(cfg.envs, len(seeds)), cfg.workers, cfg.pool)
+    own = ctx.pools is None
+    pool = make_pool(env_factory(ctx.spec, "train", adapter), min(cfg.envs, len(seeds)), cfg.workers, cfg.pool) \
+        if own else ctx.pools.get("train", adapter)
     try:
         with bar(ctx.progress, f"rollouts ({label})", len(seeds)) as advance:
             trajs, _ = collect(
@@ -104,7 +107,8 @@ def collect_stage(
                 goal_ref=label, salt=salt, out=out, progress=advance,
             )
     finally:
-        pool.close()
+        if own:
+            pool.close()
     return Collected(trajs, list(seeds), label, out)
 
 
@@ -193,12 +197,15 @@ def optimise_select_gate(
     return opt, verdict
 
 
-def gain_test(trainable: Trainable, candidate: Any, fresh: ValidationScores) -> dict[str, Any] | None:
-    """Is the candidate significantly better than the reference on fresh validation seeds?"""
+def gain_test(trainable: Trainable, candidate: Any, fresh: ValidationScores,
+              base: Any = None, label: str = "stop test") -> dict[str, Any] | None:
+    """Is the candidate significantly better than `base` (default: the reference) on fresh
+    validation seeds? Results are cached per goal, so testing a goal again costs no episodes."""
     if fresh.episodes <= 0:
         return None
-    ref = fresh.values(trainable, trainable.reference(), "stop test: reference")
-    new = fresh.values(trainable, candidate, "stop test: candidate")
+    base = trainable.reference() if base is None else base
+    ref = fresh.values(trainable, base, f"{label}: reference")
+    new = fresh.values(trainable, candidate, f"{label}: candidate")
     diff, p = paired_diff_ci(new, ref), paired_test(new, ref)
     return {
         "episodes": fresh.episodes,
@@ -238,7 +245,7 @@ class ValidationScores:
             with trainable.acting(snapshot) as (adapter, goal):
                 self.cache[key] = evaluate_goal(
                     adapter, c.spec, goal, "val", self.episodes, envs=c.cfg.envs, workers=c.cfg.workers,
-                    pool=c.cfg.pool, progress=c.progress, label=label, offset=self.offset,
+                    pool=c.cfg.pool, progress=c.progress, label=label, offset=self.offset, pools=c.pools,
                 ).values
         return self.cache[key]
 
@@ -334,7 +341,7 @@ def evaluate_stage(
     return {
         s: evaluate_goal(
             adapter or ctx.adapter, ctx.spec, goal, s, n, envs=c.envs, workers=c.workers,
-            pool=c.pool, progress=ctx.progress, label=label,
+            pool=c.pool, progress=ctx.progress, label=label, pools=ctx.pools,
         )
         for s in ctx.spec.eval
     }

@@ -87,7 +87,7 @@ def choose_start(ctx: TuningContext, bank: Any, prompt_goal: torch.Tensor) -> St
 
     def score(goal: torch.Tensor, label: str) -> Any:
         return evaluate_goal(ctx.adapter, ctx.spec, goal, "val", n, envs=c.envs, workers=c.workers, pool=c.pool,
-                             progress=ctx.progress, label=f"start: {label}").values
+                             progress=ctx.progress, label=f"start: {label}", pools=ctx.pools).values
 
     base = score(prompt_goal, "prompt")
     scored = []

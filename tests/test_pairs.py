@@ -82,13 +82,31 @@ def test_top_bottom_rejects_nan_scores() -> None:
 
 def test_success_mode_draws_from_each_side() -> None:
     flags = [True, False, False, True, False, True, False, False]
-    p = select_success(flags, s=10, seed=3)
+    p = select_success(flags, s=3, seed=3)
     assert p.mode == "success"
-    assert len(p) == 3  # capped at #successes
+    assert len(p) == 3
     assert sorted(p.chosen) == [0, 3, 5]
     assert all(not flags[i] for i in p.rejected)
     assert len(set(p.rejected)) == 3
     assert (p.n_candidates_chosen, p.n_candidates_rejected) == (3, 5)
+
+
+def test_rare_successes_meet_several_distinct_losers_each() -> None:
+    flags = [True, False, False, True, False, True, False, False]
+    p = select_success(flags, s=10, seed=3)
+    assert len(p) == 10  # S pairs although only 3 rollouts succeeded
+    assert set(p.chosen) == {0, 3, 5}
+    counts = sorted(p.chosen.count(w) for w in (0, 3, 5))
+    assert counts == [3, 3, 4]  # spread evenly over the winners
+    for w in (0, 3, 5):
+        losers = [r for c, r in zip(p.chosen, p.rejected, strict=True) if c == w]
+        assert len(set(losers)) == len(losers) and not any(flags[r] for r in losers)
+
+
+def test_held_out_pairs_never_share_a_winner_with_training_pairs() -> None:
+    flags = [True] * 4 + [False] * 40
+    train, held = select_success(flags, s=20, seed=0).split(0.25, seed=1)
+    assert len(held) >= 1 and not set(train.chosen) & set(held.chosen)
 
 
 def test_success_mode_caps_at_failures() -> None:

@@ -74,7 +74,7 @@ def test_tuning_moves_goal_toward_the_known_best_and_raises_winners() -> None:
         salt="t",
     )
     pairs = select_success([t.success for t in trajs], 60, seed=0)
-    assert 5 <= len(pairs) < 60  # successes are rare under this prompt
+    assert 5 <= pairs.n_candidates_chosen < 60 and len(pairs) == 60  # rare successes, each met several times
     res = optimize_goal(adapter, trajs, pairs, west, _cfg(epochs=20))
     assert float(res.goal[0] - res.goal[1]) > float(west[0] - west[1]) + 0.3
     assert torch.equal(res.goal[2:], west[2:])  # inert coordinates get no gradient

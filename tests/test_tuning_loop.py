@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 from goalbank.adapters.toy.adapter import ToyAdapter
 
 from goalbank.algorithm import tune
@@ -65,29 +66,48 @@ def test_the_significance_rule_stops_when_the_last_gain_is_not_significant(tmp_p
     report = tune(load_task("toy_right"), ToyAdapter(), bank, _cfg(iterations=6, stop_patience=1), log=lambda m: None)
     last = report.iterations[-1]
     assert len(report.iterations) < 6, "the toy task saturates well before 6 iterations"
-    if last["outcome"] == "accepted":
-        t = last["gain_test"]
-        assert not t["significant"] and t["seed_offset"] == 100 and t["episodes"] == 100
-        assert "not significant" in report.stopped
-    else:
-        assert "changed nothing" in report.stopped
+    w = last["window_test"]
+    assert w["iterations"] == [last["iteration"]] * 2 and not w["significant"]
+    assert w["seed_offset"] == 100 and w["episodes"] == 100
+    assert "not significant" in report.stopped
+    if last["outcome"] == "accepted":  # a window of one iteration is that iteration's own gain test
+        assert w["diff"] == last["gain_test"]["diff"]
     for it in report.iterations[:-1]:  # every earlier iteration went on because its gain was significant
-        assert it["outcome"] == "accepted" and it["gain_test"]["significant"]
-        assert it["gain_test"]["diff"]["lo"] > 0 or it["gain_test"]["p"] < 0.05
+        assert it["outcome"] == "accepted" and it["window_test"]["significant"]
+        assert it["window_test"]["diff"]["mean"] > 0 and it["window_test"]["p"] < 0.05
     # the final goal is evaluated on every eval episode, earlier ones on fewer
     stored = [it for it in report.iterations if it["version"] is not None]
     assert stored[-1]["metrics"]["id"]["n"] == 100
     assert all(it["metrics"]["id"]["n"] == 50 for it in stored[:-1])
 
 
-def test_patience_allows_one_iteration_without_a_significant_gain(tmp_path: Path) -> None:
+def test_patience_tests_the_gain_of_the_last_two_iterations_together(tmp_path: Path) -> None:
     bank = GoalBank(tmp_path / "bank")
     report = tune(load_task("toy_right"), ToyAdapter(), bank, _cfg(iterations=6, stop_patience=2), log=lambda m: None)
-    flat = [not it.get("gain_test", {}) or not (it.get("gain_test") or {}).get("significant") for it in report.iterations]
-    for i in range(1, len(flat) - 1):  # the loop never ran past two flat iterations in a row
-        assert not (flat[i - 1] and flat[i])
-    if len(report.iterations) < 6:
-        assert flat[-1] and flat[-2] and "2 iterations in a row" in report.stopped
+    its = report.iterations
+    assert "window_test" not in its[0]  # one iteration is not yet a window of two
+    for it in its[1:-1]:  # the loop went on past iteration k because iterations k-1..k together gained
+        assert it["window_test"]["iterations"] == [it["iteration"] - 1, it["iteration"]]
+        assert it["window_test"]["significant"]
+    if len(its) < 6:
+        w = its[-1]["window_test"]
+        assert not w["significant"] and f"iterations {w['iterations'][0]}-{w['iterations'][1]} together" in report.stopped
+
+
+def test_a_window_of_small_gains_keeps_a_poor_prompt_going() -> None:
+    """Two iterations whose own gains are not significant but whose sum is: the loop goes on."""
+    from goalbank.algorithm import IterationResult, keep_going
+
+    def step(significant: bool) -> IterationResult:
+        diff = {"mean": 0.04, "lo": 0.01, "hi": 0.07} if significant else {"mean": 0.01, "lo": -0.02, "hi": 0.04}
+        t = {"episodes": 300, "reference": 0.02, "candidate": 0.06, "diff": diff, "p": 0.01 if significant else 0.4,
+             "significant": significant, "iterations": [1, 2]}
+        small = {**t, "diff": {"mean": 0.02, "lo": -0.005, "hi": 0.045}, "p": 0.2, "significant": False}
+        return IterationResult({"outcome": "accepted", "gain_test": small, "window_test": t}, torch.zeros(1))
+
+    ctx = type("Ctx", (), {"cfg": _cfg(stop_patience=2)})()
+    assert keep_going(ctx, [step(True), step(True)]) is None
+    assert "iterations 1-2 together gained +0.010" in keep_going(ctx, [step(True), step(False)])
 
 
 def test_rare_successes_collect_more_blocks_until_enough_winners(tmp_path: Path) -> None:
@@ -236,3 +256,33 @@ def test_a_kill_right_after_a_put_does_not_store_that_goal_twice(tmp_path: Path,
     shas = list(after.values())
     assert len(shas) == len(set(shas)), "the same goal was stored twice"
     assert report.iterations[0]["version"] == 2 and len(after) == 1 + sum(it["version"] is not None for it in report.iterations)
+
+
+def test_a_tune_keeps_one_env_pool_per_split_open_for_the_whole_run(tmp_path: Path, monkeypatch) -> None:
+    """A worker pool costs seconds to start: the run builds one per split, however many
+    evaluations and collections it runs, and closes each once."""
+    import goalbank.evaluate
+    import goalbank.pools.run_pools
+    import goalbank.stages
+    from goalbank.pools import make_pool
+
+    built, closed = [], []
+
+    def counting(make_env, num_envs, workers=0, kind="process"):
+        pool = make_pool(make_env, num_envs, workers, kind)
+        built.append(pool)
+        real_close = pool.close
+        pool.close = lambda: (closed.append(pool), real_close())
+        return pool
+
+    def forbidden(*a, **k):
+        raise AssertionError("a stage built its own pool during a tune")
+
+    monkeypatch.setattr(goalbank.pools.run_pools, "make_pool", counting)
+    monkeypatch.setattr(goalbank.evaluate, "make_pool", forbidden)
+    monkeypatch.setattr(goalbank.stages, "make_pool", forbidden)
+    cfg = _cfg(stop_rule="fixed", iterations=2, preflight_episodes=50, start_from="best")
+    report = tune(load_task("toy_right"), ToyAdapter(), GoalBank(tmp_path / "bank"), cfg, log=lambda m: None)
+    assert len(report.iterations) == 2
+    assert len(built) == 4  # train, val, id, ood
+    assert sorted(map(id, closed)) == sorted(map(id, built))

@@ -46,21 +46,25 @@ class BabyAIAdapter(PolicyAdapter):
         "lr": 3e-3,
         "project": True,
         "beta": 0.6,
-        "iterations": 8,  # a budget: the loop stops earlier once an iteration's gain is not significant
+        "iterations": 10,  # a budget: the loop stops earlier once two iterations together gain nothing significant
         "rollouts": 300,
-        "min_winners": 25,  # a poor prompt succeeds 1-3% of the time: collect until 25 successes...
-        "max_iteration_rollouts": 1500,  # ...within 1,500 rollouts per iteration
-        "pairs": 50,
+        "min_winners": 40,  # a poor prompt succeeds 1-3% of the time: collect until 40 successes...
+        "max_iteration_rollouts": 3000,  # ...within 3,000 rollouts per iteration
+        "pairs": 50,  # with fewer winners than this, each winner meets several distinct losers
         "epochs": 50,
-        "max_epochs": 150,  # more 50-step blocks while validation prefers the last step
+        "max_epochs": 100,  # one more 50-step block while validation prefers the last step
         "pair_mode": "success",
         "eval_episodes": 1000,
         "val_episodes": 300,
+        # the stop test's fresh seeds: from 2% success an iteration adds a point or three, which
+        # 300 episodes cannot tell from noise (SE 0.015) and 1,000 can (SE 0.008); a poor
+        # prompt's episode costs about 17 ms, so 1,000 cost ~17 s per goal tested
+        "stop_episodes": 1000,
         "preflight_episodes": 200,
         "envs": 64,
         # 10 held-out pairs make a noisy selector: validation rollouts choose among checkpoints
         "checkpoint_select": "validation",
-        "checkpoints": 5,
+        "checkpoints": 3,
     }
 
     def __init__(self, weights: str | Path | None = None) -> None:
@@ -142,9 +146,11 @@ class BabyAIAdapter(PolicyAdapter):
     def log_probs(
         self, batch: TrajectoryBatch, goal: torch.Tensor, features: Any | None = None
     ) -> torch.Tensor:
+        """Per-step log-probs with the goal-dependent per-frame layers on the real frames only
+        (one flat batch), so padding (38% of a length-bucketed chunk on pickup_blue_box
+        rollouts) costs them nothing."""
         spatial, d = features if features is not None else self.goal_independent_features(batch)
-        logp = torch.log_softmax(self.policy.sequence_logits(spatial, d, goal), dim=-1)
-        return logp.gather(-1, batch.actions["action"].long().unsqueeze(-1)).squeeze(-1)
+        return self.policy.packed_log_probs(spatial, d, goal, batch.mask, batch.actions["action"])
 
 
 @reports_build_options

@@ -83,6 +83,22 @@ class BabyAIPolicy(nn.Module):
         x = self.fuse(spatial, d, goal)
         return self.head(self.gru(x)[0], goal)
 
+    def packed_log_probs(self, spatial: torch.Tensor, d: torch.Tensor, goal: torch.Tensor,
+                         mask: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """`sequence_logits` followed by the log-prob of `actions`, with the per-frame layers on
+        the real frames of a padded batch only (`mask`, (N, T), True on a prefix of each row);
+        padded steps get 0. The GRU runs over the padded batch: on CPU its fused kernel is faster
+        than a packed sequence (benchmarks/tuning_epoch.py)."""
+        n, t = mask.shape
+        rows = torch.arange(n).unsqueeze(1).expand(n, t)[mask]
+        per_frame = goal if goal.dim() == 1 else goal[rows]
+        x_real = self.fuse(spatial[mask], d[mask], per_frame)  # (R, H)
+        x = x_real.new_zeros(n, t, x_real.shape[-1]).index_put((mask.nonzero(as_tuple=True)), x_real)
+        out = self.gru(x)[0]  # causal: the zeros after a row's last real step never reach its real outputs
+        logits = self.head(out[mask], per_frame)  # (R, A)
+        logp = torch.log_softmax(logits, dim=-1).gather(-1, actions[mask].long().unsqueeze(-1)).squeeze(-1)
+        return logp.new_zeros(n, t).index_put(mask.nonzero(as_tuple=True), logp)
+
     def step(
         self,
         image: torch.Tensor,

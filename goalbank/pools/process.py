@@ -48,6 +48,11 @@ class ProcessEnvPool:
             self._procs.append(p)
 
     @property
+    def workers(self) -> int:
+        """Processes stepping the envs besides this one (the thread policy reads it)."""
+        return len(self._sizes)
+
+    @property
     def num_envs(self) -> int:
         return len(self._slots)
 

@@ -59,6 +59,11 @@ class RayEnvPool:
         self._actors = [actor.remote(make_env, k) for k in self._sizes]
 
     @property
+    def workers(self) -> int:
+        """Processes stepping the envs besides this one (the thread policy reads it)."""
+        return len(self._sizes)
+
+    @property
     def num_envs(self) -> int:
         return len(self._slots)
 

@@ -14,6 +14,11 @@ class SerialEnvPool:
         self.envs = [make_env() for _ in range(num_envs)]
 
     @property
+    def workers(self) -> int:
+        """Processes stepping the envs besides this one (the thread policy reads it)."""
+        return 0
+
+    @property
     def num_envs(self) -> int:
         return len(self.envs)
 
