@@ -258,6 +258,9 @@ def _adapter_for(
     from goalbank.registry import get_family
 
     recorded = dict((meta.config or {}).get("adapter_options") or {})
+    # the device a goal was tuned on belongs to that machine: evaluation runs on this one's
+    # (CPU unless -O device=... says otherwise); the dtype, which changes the numbers, is kept
+    recorded.pop("device", None)
     merged = {**recorded, **options}
     key = f"{meta.adapter}:{sorted(merged.items())}"
     if key not in cache:

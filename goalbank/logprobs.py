@@ -34,7 +34,7 @@ class TrajectoryLogProbs:
         self.chunks: list[tuple[list[int], TrajectoryBatch, Any]] = []
         for s in range(0, len(order), chunk):
             idx = order[s : s + chunk]
-            batch = TrajectoryBatch.from_trajectories([trajs[i] for i in idx])
+            batch = TrajectoryBatch.from_trajectories([trajs[i] for i in idx], device=adapter.placement.device)
             with torch.no_grad():
                 feats = adapter.goal_independent_features(batch) if use_cache else None
             self.chunks.append((idx, batch, feats))
@@ -45,15 +45,15 @@ class TrajectoryLogProbs:
         """Log-probs under `goal`, with this set's adapter or another one of the same family
         (the frozen reference copy of a policy whose weights are being trained)."""
         adapter = adapter or self.adapter
-        out = [torch.zeros(())] * self.n
+        out: list[torch.Tensor] = [torch.zeros(())] * self.n
         for idx, batch, feats in self.chunks:
-            step = adapter.log_probs(batch, goal, feats)
+            step = adapter.log_probs(batch, goal, feats).float()  # sums in float32 whatever the compute dtype
             if step.shape != batch.mask.shape:
                 raise GoalbankError(
                     f"adapter {adapter.name} returned log-probs of shape {tuple(step.shape)}, "
                     f"expected {tuple(batch.mask.shape)}"
                 )
-            seq = sequence_logps(step, batch.mask, self.normalize)
+            seq = sequence_logps(step, batch.mask.to(step.device), self.normalize).cpu()  # the loss is on the CPU
             for j, i in enumerate(idx):
                 out[i] = seq[j]
         return torch.stack(out)

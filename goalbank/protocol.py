@@ -30,6 +30,8 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 import torch
 
+from goalbank.placement import CPU, Placement, split_placement
+
 # ----------------------------------------------------------------------------- trajectories
 
 Arrays = dict[str, np.ndarray]
@@ -162,6 +164,8 @@ class PolicyAdapter(ABC):
     #: With the weights they define the policy, so tuning records them and evaluation rebuilds
     #: the adapter from them.
     build_options: dict[str, Any] = {}  # noqa: RUF012 (replaced per instance, never mutated)
+    #: Where the policy computes (`-O device=...`, `-O dtype=...`; goalbank.placement).
+    placement: Placement = CPU
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -199,6 +203,20 @@ class PolicyAdapter(ABC):
             "likelihood": self.likelihood,
             "policy_fingerprint": self.fingerprint,
         }
+
+    def place(self, placement: Placement) -> None:
+        """Move the policy to `placement`. The fingerprint is taken first, from the weights as
+        loaded, so where a policy runs never changes which policy it is."""
+        if placement == self.placement:
+            return
+        _ = self.fingerprint
+        for module in self.modules():
+            placement.place(module)
+        self.placement = placement
+        self.on_placed()
+
+    def on_placed(self) -> None:  # noqa: B027 (an optional hook: most adapters need nothing)
+        """Hook for adapters that keep tensors of their own outside `modules()` (token ids)."""
 
     def forget_fingerprint(self) -> None:
         """Drop the cached fingerprint after the weights changed (fine-tuning baselines)."""
@@ -284,11 +302,20 @@ def reports_build_options(factory: Callable[..., PolicyAdapter]) -> Callable[...
 
     @functools.wraps(factory)
     def build(spec: Any = None, **options: Any) -> PolicyAdapter:
-        adapter = factory(spec, **options)
-        adapter.build_options = dict(options)
-        return adapter
+        return build_placed(factory, spec, options)
 
     return build
+
+
+def build_placed(factory: Callable[..., PolicyAdapter], spec: Any, options: dict[str, Any]) -> PolicyAdapter:
+    """Build with the family's own options, then move the policy to the `device`/`dtype`
+    options (checked first: a GPU asked for on a machine without one fails before any
+    weights load); the adapter reports every option it was given."""
+    own, placement = split_placement(options)
+    adapter = factory(spec, **own)
+    adapter.place(placement)
+    adapter.build_options = dict(options)
+    return adapter
 
 
 def fingerprint_modules(name: str, config: dict[str, Any], modules: Iterable[torch.nn.Module]) -> str:

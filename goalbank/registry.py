@@ -72,10 +72,11 @@ class Family:
         The only way goalbank builds an adapter: it stamps the options on the adapter
         (`PolicyAdapter.build_options`), so whatever the adapter tunes records them and
         evaluation rebuilds the same policy without the caller repeating a flag."""
-        options = dict(options or {})
-        adapter = self.load("adapter")(spec, **options)
-        adapter.build_options = options
-        return adapter
+        from goalbank.protocol import build_placed
+
+        factory = self.load("adapter")
+        factory = getattr(factory, "__wrapped__", factory)  # @reports_build_options already places
+        return build_placed(factory, spec, dict(options or {}))
 
     def missing(self) -> list[str]:
         return [m for m in self.requires if importlib.util.find_spec(m.split(".")[0]) is None]

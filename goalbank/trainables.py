@@ -87,7 +87,9 @@ class GoalTrainable:
                 f"goal shape {tuple(self.g_ref.shape)} does not match the policy's {adapter.goal_shape}"
             )
         self.frozen = freeze(adapter)
-        self.goal = self.g_ref.clone().requires_grad_(True)
+        # the trained goal lives on the policy's device (a float32 master); snapshots come back
+        # to the CPU, where the bank, run folders and rollout records keep them
+        self.goal = self.g_ref.to(adapter.placement.device).clone().requires_grad_(True)
         self.ref_norm = float(self.g_ref.norm())
 
     def parameters(self) -> list[torch.Tensor]:
@@ -106,26 +108,27 @@ class GoalTrainable:
     def after_step(self) -> None:
         """Optional projection onto the goal manifold, then the optional trust region."""
         with torch.no_grad():
+            g_ref = self.g_ref.to(self.goal.device)
             if self.cfg.project:
-                self.goal.copy_(self.adapter.project_goal(self.goal, self.g_ref))
+                self.goal.copy_(self.adapter.project_goal(self.goal, g_ref))
             if self.cfg.trust_region is not None:
-                d = self.goal - self.g_ref
+                d = self.goal - g_ref
                 limit = self.cfg.trust_region * self.ref_norm
                 if float(d.norm()) > limit:
-                    self.goal.copy_(self.g_ref + d * (limit / float(d.norm())))
+                    self.goal.copy_(g_ref + d * (limit / float(d.norm())))
 
     def snapshot(self) -> torch.Tensor:
-        return self.goal.detach().clone()
+        return self.goal.detach().cpu().clone()
 
     def reference(self) -> torch.Tensor:
         return self.g_ref
 
     def resume_from(self, snapshot: torch.Tensor) -> None:
         """Continue optimising from `snapshot` (the loss's reference stays g_ref)."""
-        self.goal = snapshot.detach().clone().requires_grad_(True)
+        self.goal = snapshot.detach().to(self.adapter.placement.device).clone().requires_grad_(True)
 
     def describe(self) -> dict[str, float]:
-        g = self.goal.detach()
+        g = self.goal.detach().cpu()
         return {
             "goal/norm": float(g.norm()),
             "goal/norm_ratio": float(g.norm()) / self.ref_norm if self.ref_norm > 0 else float("nan"),

@@ -176,3 +176,24 @@ def test_half_precision_cache_is_smaller_and_close(checkpoint: Path) -> None:
     torch.testing.assert_close(approx, ref, atol=0.1, rtol=0.01)
     with pytest.raises(InvalidGoalError, match="feature_dtype"):
         load_adapter(None, checkpoint=str(checkpoint), feature_dtype="int8")
+
+
+def test_bfloat16_placement_is_the_same_policy_with_close_log_probs(checkpoint: Path) -> None:
+    """-O dtype=bfloat16: MineStudio's float32 weights run under autocast (as MineStudio trains
+    in bf16), the fingerprint is unchanged, log-probs stay within rounding, gradients reach the
+    float32 goal, and acting runs."""
+    exact = load_adapter(None, checkpoint=str(checkpoint), frame_size=FRAME, chunk=4)
+    low = load_adapter(None, checkpoint=str(checkpoint), frame_size=FRAME, chunk=4, dtype="bfloat16")
+    assert low.fingerprint == exact.fingerprint
+    assert low.placement.dtype == torch.bfloat16
+    b = batch()
+    goal = torch.randn(64, generator=torch.Generator().manual_seed(1)).requires_grad_(True)
+    ref = exact.log_probs(b, goal.detach())
+    approx = low.log_probs(b, goal)
+    assert approx.dtype == torch.float32
+    torch.testing.assert_close(approx.detach(), ref, atol=0.5, rtol=0.05)
+    approx.sum().backward()
+    assert goal.grad is not None and torch.isfinite(goal.grad).all()
+    out = low.act({"image": b.obs["image"][:, 0].numpy()}, low.initial_state(3), goal.detach(),
+                  [torch.Generator().manual_seed(i) for i in range(3)])
+    assert out.actions["buttons"].shape == (3, 1)

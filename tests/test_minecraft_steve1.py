@@ -125,3 +125,23 @@ def test_tokenizer_unreachable_says_what_to_download(policy, monkeypatch) -> Non
     with pytest.raises(NotFoundError, match="tokenizer") as e:
         offline.initial_goal({"kind": "text", "text": "mine obsidian"})
     assert "openai/clip-vit-base-patch16" in e.value.hint and "-O tokenizer=" in e.value.hint
+
+
+def test_bfloat16_placement_runs_under_autocast_with_close_log_probs(policy, tmp_path: Path) -> None:
+    """Placement, not identity: the same fingerprint, log-probs within bf16 rounding, a float32 goal's gradient."""
+    from goalbank.placement import Placement
+
+    tok = str(word_tokenizer(tmp_path / "tok"))
+    exact = Steve1Adapter(policy, source="test", cond_scale=3.0, tokenizer=tok, chunk=4)
+    low = Steve1Adapter(policy, source="test", cond_scale=3.0, tokenizer=tok, chunk=4)
+    fp = exact.fingerprint
+    low.place(Placement(dtype=torch.bfloat16))
+    assert low.fingerprint == fp
+    b = batch(n=2, t=5)
+    goal = torch.randn(512, generator=torch.Generator().manual_seed(2)).requires_grad_(True)
+    ref = exact.log_probs(b, goal.detach())
+    approx = low.log_probs(b, goal)
+    assert approx.dtype == torch.float32
+    torch.testing.assert_close(approx.detach(), ref, atol=0.5, rtol=0.05)
+    approx.sum().backward()
+    assert goal.grad is not None and torch.isfinite(goal.grad).all()

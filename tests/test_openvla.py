@@ -20,6 +20,7 @@ from goalbank.adapters.openvla.tiny import TinyOpenVLAConfig, write_tiny_openvla
 
 from goalbank.envs import env_factory
 from goalbank.errors import MissingDependencyError
+from goalbank.logprobs import TrajectoryLogProbs
 from goalbank.optimize import tune_offline
 from goalbank.pairs import Pairs
 from goalbank.pools import SerialEnvPool
@@ -165,3 +166,19 @@ def test_openvla_itself_cannot_be_fetched_and_says_so(spec, tmp_path: Path) -> N
     )
     with pytest.raises(MissingDependencyError, match="trust_remote_code"):
         load_adapter(spec, checkpoint=str(remote))
+
+
+def test_bfloat16_placement_keeps_the_policy_and_its_log_probs(tmp_path: Path, spec, trajs) -> None:
+    """-O dtype=bfloat16: same fingerprint, the soft prompt's log-probs within rounding, gradients
+    reach the float32 goal."""
+    ck = write_tiny_openvla(tmp_path / "ovla", TinyOpenVLAConfig(action_dim=2), action_low=(0.0, 0.0),
+                            action_high=(512.0, 512.0))
+    exact = load_adapter(spec, checkpoint=str(ck))
+    low = load_adapter(spec, checkpoint=str(ck), dtype="bfloat16")
+    assert low.fingerprint == exact.fingerprint and low.build_options["dtype"] == "bfloat16"
+    goal = exact.initial_goal(spec.prompt).requires_grad_(True)
+    ref = TrajectoryLogProbs(exact, trajs, 4, normalize=True)(goal.detach())
+    got = TrajectoryLogProbs(low, trajs, 4, normalize=True)(goal)
+    assert got.dtype == torch.float32 and float((got.detach() - ref).abs().max()) < 0.15
+    got.sum().backward()
+    assert goal.grad is not None and torch.isfinite(goal.grad).all()

@@ -26,6 +26,7 @@ from goalbank.bank.store import GoalBank
 from goalbank.config import TuneConfig
 from goalbank.envs import env_factory
 from goalbank.errors import GoalbankError, InvalidGoalError, MissingDependencyError, NotFoundError
+from goalbank.logprobs import TrajectoryLogProbs
 from goalbank.pools import SerialEnvPool
 from goalbank.protocol import Trajectory, TrajectoryBatch
 from goalbank.rollout import collect
@@ -294,3 +295,23 @@ def test_missing_or_unreachable_checkpoints_fail_with_a_hint(spec, tmp_path: Pat
         load_adapter(spec, checkpoint=str(tmp_path / "empty"))
     with pytest.raises(GoalbankError, match="unknown smolvla option"):
         load_adapter(spec, checkpont="x")
+
+
+def test_bfloat16_placement_keeps_the_policy_and_its_surrogate(checkpoint: Path, spec, adapter, trajs) -> None:
+    """-O dtype=bfloat16: the same policy (fingerprint), LeRobot's preprocessor casts the inputs,
+    the surrogate log-probs stay within rounding and gradients reach the float32 goal."""
+    low = load_adapter(spec, checkpoint=str(checkpoint), dtype="bfloat16")
+    assert low.fingerprint == adapter.fingerprint
+    goal = adapter.initial_goal(spec.prompt).requires_grad_(True)
+    ref = TrajectoryLogProbs(adapter, trajs, 2, normalize=True)(goal.detach())
+    got = TrajectoryLogProbs(low, trajs, 2, normalize=True)(goal)
+    assert got.dtype == torch.float32
+    assert float((got.detach() - ref).abs().max()) < 0.1 * float(ref.abs().max()) + 0.05
+    got.sum().backward()
+    assert goal.grad is not None and torch.isfinite(goal.grad).all()
+    pool = SerialEnvPool(env_factory(spec, "train"), 2)
+    try:
+        out, _ = collect(low, pool, goal.detach(), [0, 1], max_steps=4, scenario="t", goal_ref="prompt", salt="test")
+    finally:
+        pool.close()
+    assert len(out) == 2

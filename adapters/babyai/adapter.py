@@ -117,7 +117,7 @@ class BabyAIAdapter(PolicyAdapter):
         }
 
     def initial_state(self, batch_size: int) -> torch.Tensor:
-        return torch.zeros(1, batch_size, self.cfg.hidden)
+        return torch.zeros(1, batch_size, self.cfg.hidden, device=self.placement.device, dtype=self.placement.dtype)
 
     def reset_state(self, state: torch.Tensor, index: int) -> torch.Tensor:
         state = state.clone()
@@ -131,17 +131,17 @@ class BabyAIAdapter(PolicyAdapter):
         goal: torch.Tensor,
         generators: Sequence[torch.Generator] | None,
     ) -> ActOutput:
-        logits, h = self.policy.step(
-            torch.from_numpy(obs["image"]), torch.from_numpy(obs["direction"]), state, goal
-        )
+        p = self.placement
+        logits, h = self.policy.step(p.inputs(obs["image"]), p.inputs(obs["direction"]), state, p.goal(goal))
         action = sample_categorical(logits, generators)
-        return ActOutput(actions={"action": action.numpy().astype(np.int64)}, state=h)
+        return ActOutput(actions={"action": action.cpu().numpy().astype(np.int64)}, state=h)
 
     def env_action(self, actions: dict[str, np.ndarray], index: int) -> int:
         return int(actions["action"][index])
 
     def goal_independent_features(self, batch: TrajectoryBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.policy.encode(batch.obs["image"], batch.obs["direction"])
+        p = self.placement
+        return self.policy.encode(p.inputs(batch.obs["image"]), p.inputs(batch.obs["direction"]))
 
     def log_probs(
         self, batch: TrajectoryBatch, goal: torch.Tensor, features: Any | None = None
@@ -150,7 +150,9 @@ class BabyAIAdapter(PolicyAdapter):
         (one flat batch), so padding (38% of a length-bucketed chunk on pickup_blue_box
         rollouts) costs them nothing."""
         spatial, d = features if features is not None else self.goal_independent_features(batch)
-        return self.policy.packed_log_probs(spatial, d, goal, batch.mask, batch.actions["action"])
+        p = self.placement
+        return self.policy.packed_log_probs(spatial, d, p.goal(goal), p.inputs(batch.mask),
+                                            p.inputs(batch.actions["action"])).float()
 
 
 @reports_build_options

@@ -90,7 +90,7 @@ class BabyAIPolicy(nn.Module):
         padded steps get 0. The GRU runs over the padded batch: on CPU its fused kernel is faster
         than a packed sequence (benchmarks/tuning_epoch.py)."""
         n, t = mask.shape
-        rows = torch.arange(n).unsqueeze(1).expand(n, t)[mask]
+        rows = torch.arange(n, device=mask.device).unsqueeze(1).expand(n, t)[mask]
         per_frame = goal if goal.dim() == 1 else goal[rows]
         x_real = self.fuse(spatial[mask], d[mask], per_frame)  # (R, H)
         x = x_real.new_zeros(n, t, x_real.shape[-1]).index_put((mask.nonzero(as_tuple=True)), x_real)

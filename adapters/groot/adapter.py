@@ -120,10 +120,10 @@ class GrootAdapter(MinePolicyAdapter):
     @contextlib.contextmanager
     def _goal_installed(self, goal: torch.Tensor, b: int, t: int) -> Iterator[None]:
         self.check_goal(goal)
-        z = goal.to(self.policy.device, torch.float32).view(1, 1, -1).expand(b * t, 1, self.hiddim)
+        z = goal.to(self.placement.device, torch.float32).view(1, 1, -1).expand(b * t, 1, self.hiddim)
         decoder = self.policy.decoder
         had_first, old_first = hasattr(decoder, "first"), getattr(decoder, "first", None)
-        decoder.first = torch.zeros((b, t), dtype=torch.bool, device=self.policy.device)
+        decoder.first = torch.zeros((b, t), dtype=torch.bool, device=self.placement.device)
         # prior_dist is only echoed back by forward, but it must be present
         self.policy.condition_cache[self._key] = {"posterior_dist": {"z": z}, "prior_dist": {}}
         try:
@@ -172,10 +172,11 @@ class GrootAdapter(MinePolicyAdapter):
         p = self.policy
         out = []
         for s in range(0, batch.horizon, self.chunk):
-            images = batch.obs["image"][:, s : s + self.chunk]
+            images = self.placement.inputs(batch.obs["image"][:, s : s + self.chunk])
             b, t = images.shape[:2]
             x = p.transforms(rearrange(images.float(), "b t h w c -> (b t) c h w"))
-            x = p.updim(p.backbone(x)[-1])
+            with self.placement.autocast():
+                x = p.updim(p.backbone(x)[-1])
             out.append(rearrange(x, "(b t) c h w -> b t c h w", b=b, t=t).to(self.feature_dtype))
         return torch.cat(out, dim=1)
 

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from goalbank.errors import CorruptFileError, InvalidGoalError, NotFoundError
+from goalbank.placement import Placement
 from goalbank.protocol import ActOutput, Arrays, PolicyAdapter, TrajectoryBatch, sample_categorical
 
 ACTION_KEYS = ("buttons", "camera")
@@ -112,6 +113,15 @@ class MinePolicyAdapter(PolicyAdapter):
         raise NotImplementedError
 
     # --- protocol --------------------------------------------------------------------------
+    def place(self, placement: Placement) -> None:
+        """MineStudio's networks are written for float32 weights: move them to the device and
+        run them under autocast in the compute dtype (how MineStudio trains in bf16)."""
+        if placement == self.placement:
+            return
+        _ = self.fingerprint
+        self.policy.to(device=placement.device)
+        self.placement = placement
+
     def modules(self) -> Iterable[torch.nn.Module]:
         return [self.policy]
 
@@ -132,11 +142,15 @@ class MinePolicyAdapter(PolicyAdapter):
             )
         return {"image": image}
 
+    def placed_state(self, batch_size: int) -> list[torch.Tensor]:
+        """The policy's fresh recurrent state on its device, floating parts in its dtype."""
+        return [s.to(self.placement.device) for s in self._policy_state(batch_size)]
+
     def initial_state(self, batch_size: int) -> list[torch.Tensor]:
-        return self._policy_state(batch_size)
+        return self.placed_state(batch_size)
 
     def reset_state(self, state: Any, index: int) -> Any:
-        fresh = self._policy_state(1)
+        fresh = self.placed_state(1)
         out = [s.clone() for s in state]
         for s, f in zip(out, fresh, strict=True):
             s[index] = f[0]
@@ -146,8 +160,9 @@ class MinePolicyAdapter(PolicyAdapter):
     def act(
         self, obs: Arrays, state: Any, goal: torch.Tensor, generators: Sequence[torch.Generator] | None
     ) -> ActOutput:
-        images = torch.as_tensor(obs["image"]).unsqueeze(1)  # (B, 1, H, W, 3)
-        logits, state = self._forward(images, goal, state, None)
+        images = self.placement.inputs(obs["image"]).unsqueeze(1)  # (B, 1, H, W, 3) uint8 on the device
+        with self.placement.autocast():
+            logits, state = self._forward(images, goal, state, None)
         logits = renormalise(logits)
         actions = {}
         for key in ACTION_KEYS:
@@ -164,14 +179,16 @@ class MinePolicyAdapter(PolicyAdapter):
         """Log-probs (N, T) evaluated `self.chunk` steps at a time, the recurrent state carried
         from chunk to chunk (the decoder's memory is finite, so one forward over a long
         trajectory is not what the policy computes when it acts)."""
-        state: Any = self._policy_state(batch.size)
+        state: Any = self.placed_state(batch.size)
         out = []
         for s in range(0, batch.horizon, self.chunk):
             sl = slice(s, min(s + self.chunk, batch.horizon))
             feats = None if features is None else features[:, sl]
-            logits, state = self._forward(batch.obs["image"][:, sl], goal, state, feats)
-            actions = {k: batch.actions[k][:, sl].long().reshape(batch.size, -1, 1) for k in ACTION_KEYS}
-            out.append(self.policy.pi_head.logprob(actions, renormalise(logits)))
+            images = self.placement.inputs(batch.obs["image"][:, sl])
+            with self.placement.autocast():
+                logits, state = self._forward(images, goal, state, feats)
+            actions = {k: batch.actions[k][:, sl].to(images.device).long().reshape(batch.size, -1, 1) for k in ACTION_KEYS}
+            out.append(self.policy.pi_head.logprob(actions, renormalise(logits)).float())
         return torch.cat(out, dim=1)
 
     def check_goal(self, goal: torch.Tensor) -> None:

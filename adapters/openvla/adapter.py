@@ -123,10 +123,11 @@ class OpenVLAAdapter(PolicyAdapter):
             raise InvalidGoalError(f"cannot find the instruction {instruction!r} as one token span")
         bos = self.tokenizer.bos_token_id
         has_bos = bos is not None and ids and ids[0] == bos
-        self._bos = torch.tensor(ids[:1] if has_bos else [], dtype=torch.long)
+        dev = self.placement.device
+        self._bos = torch.tensor(ids[:1] if has_bos else [], dtype=torch.long, device=dev)
         rest = ids[1:] if has_bos else ids
         shift = 1 if has_bos else 0
-        self._ids = torch.tensor(rest + list(self.cfg.prompt_suffix_ids), dtype=torch.long)
+        self._ids = torch.tensor(rest + list(self.cfg.prompt_suffix_ids), dtype=torch.long, device=dev)
         self._span = (inside[0] - shift, inside[-1] + 1 - shift)
         self.task_text = text
 
@@ -137,6 +138,7 @@ class OpenVLAAdapter(PolicyAdapter):
             self.set_prompt(prompt["text"])
         elif prompt["text"] != self.task_text:
             other = OpenVLAAdapter(self.model, self.tokenizer, prompt=prompt["text"])
+            other.placement = self.placement
             if other.goal_shape != self.goal_shape:
                 raise InvalidGoalError(
                     f"{prompt['text']!r} spans {other.goal_shape[0]} tokens, this soft prompt {self.goal_shape[0]}",
@@ -145,7 +147,11 @@ class OpenVLAAdapter(PolicyAdapter):
             return other.initial_goal(prompt)
         s, e = self._span
         with torch.no_grad():
-            return self.model.get_input_embeddings()(self._ids[s:e]).detach().float().clone()
+            return self.model.get_input_embeddings()(self._ids[s:e]).detach().float().cpu().clone()
+
+    def on_placed(self) -> None:
+        if self._ids is not None:
+            self._ids, self._bos = self._ids.to(self.placement.device), self._bos.to(self.placement.device)
 
     def project_goal(self, goal: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         """Rescale each token row to the reference row's norm (embedding rows live near fixed norms)."""
@@ -158,7 +164,7 @@ class OpenVLAAdapter(PolicyAdapter):
         m = patches.shape[0]
         s, e = self._span
         text = emb(self._ids)
-        text = torch.cat([text[:s], goal.to(text.dtype), text[e:]], dim=0)
+        text = torch.cat([text[:s], goal.to(device=text.device, dtype=text.dtype), text[e:]], dim=0)
         parts = [emb(self._bos).expand(m, -1, -1)] if self._bos.numel() else []
         parts += [patches.to(text.dtype), text.unsqueeze(0).expand(m, -1, -1)]
         return torch.cat(parts, dim=1)
@@ -175,7 +181,7 @@ class OpenVLAAdapter(PolicyAdapter):
         return out
 
     def patches(self, obs: dict[str, Any]) -> torch.Tensor:
-        imgs = [torch.as_tensor(np.asarray(obs[k])).float() / 255.0 for k in self.cfg.image_keys]
+        imgs = [self.placement.inputs(torch.as_tensor(np.asarray(obs[k])).float() / 255.0) for k in self.cfg.image_keys]
         return self.model.projector(imgs)
 
     def initial_state(self, batch_size: int) -> None:
@@ -200,11 +206,11 @@ class OpenVLAAdapter(PolicyAdapter):
             emb = self.model.get_input_embeddings()
             tokens = []
             for _ in range(self.cfg.action_dim):
-                logits = self.model.logits(seq, torch.ones(seq.shape[:2], dtype=torch.long))[:, -1]
+                logits = self.model.logits(seq, torch.ones(seq.shape[:2], dtype=torch.long, device=seq.device))[:, -1]
                 tok = sample_categorical(logits.float(), generators)
                 tokens.append(tok)
                 seq = torch.cat([seq, emb(tok).unsqueeze(1)], dim=1)
-        ids = torch.stack(tokens, dim=1).numpy().astype(np.int64)
+        ids = torch.stack(tokens, dim=1).cpu().numpy().astype(np.int64)
         return ActOutput(
             actions={"tokens": ids, "action": self.unnormalize(self.actions.decode(ids))}, state=None
         )
@@ -216,7 +222,7 @@ class OpenVLAAdapter(PolicyAdapter):
     def goal_independent_features(self, batch: TrajectoryBatch) -> dict[str, Any]:
         """Image patch embeddings of every real step (the projector does not see the goal)."""
         rows, cols = torch.nonzero(batch.mask, as_tuple=True)
-        obs = {k: batch.obs[k][rows, cols].numpy() for k in self.cfg.image_keys}
+        obs = {k: batch.obs[k][rows, cols].cpu().numpy() for k in self.cfg.image_keys}
         patches = torch.cat(
             [
                 self.patches({k: v[s : s + self.row_batch] for k, v in obs.items()})
@@ -230,7 +236,7 @@ class OpenVLAAdapter(PolicyAdapter):
         prefix = self.prefix_embeds(patches, goal)
         emb = self.model.get_input_embeddings()
         seq = torch.cat([prefix, emb(tokens.long())], dim=1)
-        logits = self.model.logits(seq, torch.ones(seq.shape[:2], dtype=torch.long))
+        logits = self.model.logits(seq, torch.ones(seq.shape[:2], dtype=torch.long, device=seq.device))
         s, a = prefix.shape[1], tokens.shape[1]
         logp = torch.log_softmax(logits[:, s - 1 : s - 1 + a].float(), dim=-1)
         return logp.gather(-1, tokens.long().unsqueeze(-1)).squeeze(-1).sum(dim=-1)
@@ -239,7 +245,7 @@ class OpenVLAAdapter(PolicyAdapter):
         self, batch: TrajectoryBatch, goal: torch.Tensor, features: Any | None = None
     ) -> torch.Tensor:
         f = features if features is not None else self.goal_independent_features(batch)
-        out = torch.zeros(batch.size, batch.horizon, dtype=torch.float32)
+        out = torch.zeros(batch.size, batch.horizon, dtype=torch.float32, device=self.placement.device)
         for s in range(0, f["rows"].shape[0], self.row_batch):
             sl = slice(s, s + self.row_batch)
             lp = self.step_logps(f["patches"][sl], f["tokens"][sl], goal)
@@ -247,7 +253,7 @@ class OpenVLAAdapter(PolicyAdapter):
         return out
 
 
-def load_model(checkpoint: Path, device: str = "cpu") -> tuple[OpenVLAStyle, Any]:
+def load_model(checkpoint: Path) -> tuple[OpenVLAStyle, Any]:
     """An OpenVLA-style folder: goalbank_openvla.json, language_model/ (HF causal LM +
     tokenizer), projector.safetensors."""
     from safetensors.torch import load_file
@@ -274,12 +280,12 @@ def load_model(checkpoint: Path, device: str = "cpu") -> tuple[OpenVLAStyle, Any
     tokenizer = AutoTokenizer.from_pretrained(str(lm_dir))
     model = OpenVLAStyle(cfg, lm)
     model.projector.load_state_dict(load_file(str(checkpoint / "projector.safetensors")))
-    return model.to(device), tokenizer
+    return model, tokenizer  # -O device/dtype move it afterwards (goalbank.placement)
 
 
 @reports_build_options
 def load_adapter(spec: Any = None, **options: Any) -> OpenVLAAdapter:
-    allowed = {"checkpoint", "device", "row_batch"}
+    allowed = {"checkpoint", "row_batch"}  # device and dtype: every adapter's (goalbank.placement)
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise GoalbankError(
@@ -295,6 +301,6 @@ def load_adapter(spec: Any = None, **options: Any) -> OpenVLAAdapter:
             "on a machine with access export it to the layout of goalbank/adapters/openvla/tiny.py "
             "(language_model/, projector.safetensors, goalbank_openvla.json) and pass -O checkpoint=DIR",
         ) from None
-    model, tokenizer = load_model(checkpoint, str(options.get("device", "cpu")))
+    model, tokenizer = load_model(checkpoint)
     prompt = spec.prompt["text"] if spec is not None and spec.prompt.get("kind") == "text" else None
     return OpenVLAAdapter(model, tokenizer, prompt=prompt, row_batch=int(options.get("row_batch", 64)))

@@ -31,7 +31,8 @@ class PatchProjector(nn.Module):
             x = (x - 0.5) / 0.5
             x = x.unfold(2, p, p).unfold(3, p, p)  # (B, 3, s/p, s/p, p, p)
             views.append(x.permute(0, 2, 3, 1, 4, 5).reshape(x.shape[0], -1, 3 * p * p))
-        return self.mlp(torch.cat(views, dim=-1))
+        x = torch.cat(views, dim=-1)  # resampled in float32, projected in the weights' dtype
+        return self.mlp(x.to(next(self.mlp.parameters()).dtype))
 
 
 class ActionTokenizer:

@@ -44,6 +44,7 @@ from goalbank.adapters.soft_prompt import (
 )
 
 from goalbank.errors import GoalbankError, InvalidGoalError, NotFoundError
+from goalbank.placement import Placement
 from goalbank.protocol import ActOutput, PolicyAdapter, TrajectoryBatch, reports_build_options
 
 DEFAULT_CHECKPOINT = "lerobot/smolvla_base"
@@ -128,7 +129,7 @@ def _load_policy(checkpoint: Path, options: dict[str, Any]) -> tuple[Any, Any, A
     )
     cfg.vlm_model_name = str(vlm_dir)
     cfg.load_vlm_weights = False  # every weight comes from the checkpoint's model.safetensors
-    cfg.device = options.get("device", "cpu")
+    cfg.device = "cpu"  # -O device/dtype move the policy afterwards (on_placed updates the processor)
     if options.get("n_action_steps") is not None:
         cfg.n_action_steps = int(options["n_action_steps"])
     if not (checkpoint / "model.safetensors").is_file():
@@ -233,6 +234,27 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
         )
         if prompt is not None:
             self.set_prompt(prompt)
+
+    def place(self, placement: Placement) -> None:
+        """LeRobot's own mixed precision: the VLM in the compute dtype (as lerobot loads
+        smolvla_base, bfloat16), the action expert and the state/action projections in float32
+        (its attention and flow head upcast to float32); inputs stay float32 and the VLM casts
+        its images itself. The preprocessor moves model inputs to the device."""
+        if placement == self.placement:
+            return
+        from lerobot.processor import DeviceProcessorStep
+
+        _ = self.fingerprint  # identity: the weights as loaded
+        self.policy.to(device=placement.device)
+        self.vlm_module().to(dtype=placement.dtype)
+        self.placement = placement
+        for i, step in enumerate(self.preprocessor.steps):
+            if isinstance(step, DeviceProcessorStep):
+                self.preprocessor.steps[i] = DeviceProcessorStep(device=str(placement.device))
+
+    def vlm_module(self) -> torch.nn.Module:
+        """The vision-language backbone that a low-precision placement casts."""
+        raise NotImplementedError
 
     # --- what subclasses provide ---------------------------------------------------------
     def embedding_module(self) -> torch.nn.Module:
@@ -404,7 +426,8 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
             inputs = self._inputs({k: v[need] for k, v in obs.items()})
             noise = torch.stack([self._noise(generators[i] if generators else None) for i in need])
             with torch.no_grad(), self.soft_prompt(goal, inputs[LANG_TOKENS]):
-                chunk = self.policy.predict_action_chunk(inputs, noise=noise.to(inputs[LANG_TOKENS].device))
+                noise = noise.to(inputs[LANG_TOKENS].device)
+                chunk = self.policy.predict_action_chunk(inputs, noise=noise)
             for j, i in enumerate(need):
                 state[i] = deque(chunk[j, : self.n_action_steps].float().cpu())
         normed = torch.stack([state[i].popleft() for i in range(n)])
@@ -437,9 +460,10 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
 
     def goal_independent_features(self, batch: TrajectoryBatch) -> list[_ChunkGroup]:
         """Every executed chunk's model inputs and draws; computed once per trajectory set."""
-        starts = batch.actions["chunk_start"].bool() & batch.mask
-        lengths = batch.mask.sum(dim=1)
-        normed = batch.actions["action_norm"].float()
+        mask = batch.mask.cpu()  # chunk bookkeeping on the CPU; the preprocessor moves model inputs
+        starts = batch.actions["chunk_start"].cpu().bool() & mask
+        lengths = mask.sum(dim=1)
+        normed = batch.actions["action_norm"].cpu().float()
         queries = []
         for i in range(batch.size):
             for c, t in enumerate(torch.nonzero(starts[i]).flatten().tolist()):
@@ -449,7 +473,7 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
             part = queries[s : s + self.surrogate.chunk_batch]
             rows = torch.tensor([q[0] for q in part])
             cols = torch.tensor([q[1] for q in part])
-            obs = {k: v[rows, cols].numpy() for k, v in batch.obs.items()}
+            obs = {k: v.cpu()[rows, cols].numpy() for k, v in batch.obs.items()}
             actions = torch.zeros(len(part), self.chunk_size, self.action_dim)
             is_pad = torch.ones(len(part), self.chunk_size, dtype=torch.bool)
             for j, (i, t, _, k) in enumerate(part):
@@ -481,7 +505,8 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
         total = torch.zeros(group.rows.shape[0], device=device)
         with self.soft_prompt(goal, inputs[LANG_TOKENS]):
             for d in range(self.surrogate.draws):
-                total = total + self.flow_losses(inputs, group.noise[d].to(device), group.time[d].to(device))
+                noise, time = group.noise[d].to(device), group.time[d].to(device)
+                total = total + self.flow_losses(inputs, noise, time).float()
         mean_loss = (total / self.surrogate.draws).cpu()
         return -(mean_loss * group.n_valid if self.surrogate.reduction == "sum" else mean_loss)
 
@@ -501,6 +526,9 @@ class SmolVLAAdapter(LeRobotFlowVLAAdapter):
 
     name: ClassVar[str] = "smolvla"
 
+    def vlm_module(self) -> torch.nn.Module:
+        return self.policy.model.vlm_with_expert.vlm
+
     def embedding_module(self) -> torch.nn.Module:
         # SmolVLMWithExpertModel.embed_language_tokens calls exactly this module
         return self.policy.model.vlm_with_expert.get_vlm_model().text_model.get_input_embeddings()
@@ -513,7 +541,6 @@ class SmolVLAAdapter(LeRobotFlowVLAAdapter):
 OPTIONS = {
     "checkpoint": "LeRobot policy folder or hub id (default lerobot/smolvla_base)",
     "vlm": "folder (or hub id) of the VLM config + tokenizer the policy was built on",
-    "device": "torch device (default cpu)",
     "rename_map": "env key -> policy key, as lerobot-eval's --rename_map",
     "n_action_steps": "actions executed per chunk (default: the checkpoint's)",
     "draws": "surrogate (t, eps) draws per chunk (default 4)",

@@ -147,7 +147,7 @@ class Steve1Adapter(MinePolicyAdapter):
     # --- the goal route -------------------------------------------------------------------
     def _condition(self, goal: torch.Tensor, b: int) -> dict[str, Any]:
         self.check_goal(goal)
-        e = goal.to(self.policy.device, torch.float32).view(1, 512).expand(b, 512)
+        e = goal.to(self.placement.device, torch.float32).view(1, 512).expand(b, 512)
         return {"cond_scale": self.cond_scale, "mineclip_embeds": e}
 
     def _forward(

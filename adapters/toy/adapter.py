@@ -60,7 +60,7 @@ class ToyAdapter(PolicyAdapter):
         return {"pos": onehot}
 
     def initial_state(self, batch_size: int) -> torch.Tensor:
-        return torch.zeros(batch_size, self.cfg.hidden)
+        return torch.zeros(batch_size, self.cfg.hidden, device=self.placement.device, dtype=self.placement.dtype)
 
     def reset_state(self, state: torch.Tensor, index: int) -> torch.Tensor:
         state = state.clone()
@@ -74,22 +74,24 @@ class ToyAdapter(PolicyAdapter):
         goal: torch.Tensor,
         generators: Sequence[torch.Generator] | None,
     ) -> ActOutput:
-        logits, h = self.policy.step(torch.from_numpy(obs["pos"]), state, goal)
+        p = self.placement
+        logits, h = self.policy.step(p.inputs(obs["pos"]), state, p.goal(goal))
         action = sample_categorical(logits, generators)
-        return ActOutput(actions={"action": action.numpy().astype(np.int64)}, state=h)
+        return ActOutput(actions={"action": action.cpu().numpy().astype(np.int64)}, state=h)
 
     def env_action(self, actions: dict[str, np.ndarray], index: int) -> int:
         return int(actions["action"][index])
 
     def goal_independent_features(self, batch: TrajectoryBatch) -> torch.Tensor:
-        return self.policy.features(batch.obs["pos"])
+        return self.policy.features(self.placement.inputs(batch.obs["pos"]))
 
     def log_probs(
         self, batch: TrajectoryBatch, goal: torch.Tensor, features: Any | None = None
     ) -> torch.Tensor:
-        feats = features if features is not None else self.policy.features(batch.obs["pos"])
-        logp = torch.log_softmax(self.policy.logits(feats, goal), dim=-1)
-        return logp.gather(-1, batch.actions["action"].long().unsqueeze(-1)).squeeze(-1)
+        feats = features if features is not None else self.goal_independent_features(batch)
+        logp = torch.log_softmax(self.policy.logits(feats, self.placement.goal(goal)).float(), dim=-1)
+        actions = batch.actions["action"].to(logp.device).long()
+        return logp.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
 
 
 @reports_build_options

@@ -40,7 +40,7 @@ class ToyPolicy(nn.Module):
     def features(self, pos_onehot: torch.Tensor) -> torch.Tensor:
         """(N, T, L) one-hot positions -> (N, T, H) recurrent features (goal-independent)."""
         n, t, _ = pos_onehot.shape
-        h = torch.zeros(n, self.cfg.hidden)
+        h = pos_onehot.new_zeros(n, self.cfg.hidden)
         x = torch.tanh(self.encoder(pos_onehot))
         out = []
         for i in range(t):
