@@ -157,7 +157,13 @@ def run_iteration(ctx: TuningContext, g_ref: torch.Tensor, label: str, it: int, 
     if not verdict.accepted:
         ctx.log(f"[yellow]{verdict.message}[/]")
         return IterationResult({**record, "note": verdict.message}, g_ref)
-    record["gain_test"] = gain_test(trainable, verdict.candidate, fresh) if cfg.stop_rule == "significance" else None
+    record["gain_test"] = test = gain_test(trainable, verdict.candidate, fresh) if cfg.stop_rule == "significance" else None
+    if test is not None and test["diff"]["hi"] < 0:  # the gate's seeds liked it, fresh seeds show a real loss
+        d = test["diff"]
+        msg = (f"iteration {it}'s goal is significantly worse on {test['episodes']} fresh validation seeds "
+               f"({d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}]): the previous goal is kept")
+        ctx.log(f"[yellow]{msg}[/]")
+        return IterationResult({**record, "outcome": "rejected", "note": msg}, g_ref)
     return IterationResult(record, verdict.candidate)
 
 

@@ -286,3 +286,29 @@ def test_a_tune_keeps_one_env_pool_per_split_open_for_the_whole_run(tmp_path: Pa
     assert len(report.iterations) == 2
     assert len(built) == 4  # train, val, id, ood
     assert sorted(map(id, closed)) == sorted(map(id, built))
+
+
+def test_a_goal_worse_on_fresh_seeds_is_not_kept(tmp_path: Path, monkeypatch) -> None:
+    """The gate's seeds chose a checkpoint, the stop test's fresh seeds show a significant loss:
+    that iteration's goal is discarded, not stored, and the run goes on from the previous goal."""
+    import goalbank.algorithm as alg
+
+    real = alg.gain_test
+
+    def worse_the_second_time(trainable, candidate, fresh, base=None, label="stop test"):
+        t = real(trainable, candidate, fresh, base, label)
+        if base is None:  # an iteration's own test, not a window's
+            calls.append(t)
+            if len(calls) == 2:
+                t = {**t, "diff": {**t["diff"], "mean": -0.2, "lo": -0.3, "hi": -0.1}, "significant": False}
+        return t
+
+    calls: list = []
+    monkeypatch.setattr(alg, "gain_test", worse_the_second_time)
+    bank = GoalBank(tmp_path / "bank")
+    report = tune(load_task("toy_right"), ToyAdapter(), bank, _cfg(iterations=5, stop_patience=5), log=lambda m: None)
+    assert len(calls) >= 2, "the toy run needs two gated iterations for this test"
+    (bad,) = [it for it in report.iterations if "significantly worse" in (it.get("note") or "")]
+    assert bad["outcome"] == "rejected" and bad["version"] is None
+    stored = [(info.meta.provenance or {}).get("iteration") for info in bank.infos("toy_right") if info.meta.method != "prompt"]
+    assert bad["iteration"] not in stored and stored
