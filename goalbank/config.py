@@ -136,6 +136,9 @@ class TuneConfig:
     trust_region: float | None = None  # max ||g - g_ref|| / ||g_ref||
     project: bool = False  # map g back with adapter.project_goal after every step
     logp_batch: int = 256  # trajectories per log-prob chunk (length-bucketed); gradients accumulate
+    # read paired trajectories from the rollout records one logp_batch chunk at a time instead of
+    # holding every frame in memory (goalbank.streaming): peak memory ~ one chunk, one extra forward
+    stream_logps: bool = False
     eval_episodes: int = 500  # held-out episodes per split for the final goal (paired seeds)
     intermediate_eval_episodes: int = 200  # ...and for the goals of earlier iterations
     val_episodes: int = 200  # validation seeds (from the training range) that gate each iteration

@@ -27,6 +27,8 @@ from goalbank.losses import preference_loss
 from goalbank.pairs import Pairs
 from goalbank.progress import bar
 from goalbank.protocol import PolicyAdapter, Trajectory
+from goalbank.records import RolloutSet
+from goalbank.streaming import StreamedLogProbs
 from goalbank.trainables import GoalTrainable, Trainable
 
 #: Why an optimisation ended (also printed by `goalbank tune`; see docs/tasks.md).
@@ -85,14 +87,23 @@ class PairLogps:
     """Log-probs of the trajectories that pairs use, and their reference values."""
 
     def __init__(self, trainable: Trainable, adapter: PolicyAdapter, trajs: Sequence[Trajectory],
-                 pairs: Pairs, cfg: TuneConfig) -> None:
+                 pairs: Pairs, cfg: TuneConfig, rollouts: RolloutSet | None = None) -> None:
         loss = cfg.loss_config()
         # slic's reference term uses every rollout, the other losses only the paired ones
         used = sorted(set(pairs.chosen) | set(pairs.rejected)) if loss.name != "slic" else list(range(len(trajs)))
         self.pos = {t: i for i, t in enumerate(used)}
-        self.lp = TrajectoryLogProbs(
-            adapter, [trajs[i] for i in used], cfg.logp_batch, loss.length_normalize, trainable.use_feature_cache
-        )
+        self.lp: TrajectoryLogProbs | StreamedLogProbs
+        if cfg.stream_logps and rollouts is not None and isinstance(trainable, GoalTrainable):
+            self.lp = StreamedLogProbs(adapter, rollouts, [trajs[i].seed for i in used], cfg.logp_batch,
+                                       loss.length_normalize, trainable.use_feature_cache,
+                                       lengths=[trajs[i].length for i in used])
+        else:
+            chosen = [trajs[i] for i in used]
+            if rollouts is not None and any(not t.obs for t in chosen):  # collected without frames
+                chosen = rollouts.load([t.seed for t in chosen])
+            self.lp = TrajectoryLogProbs(
+                adapter, chosen, cfg.logp_batch, loss.length_normalize, trainable.use_feature_cache
+            )
         self.ref = trainable.reference_logps(self.lp)
 
     def gather(self, v: torch.Tensor, p: Pairs) -> tuple[torch.Tensor, torch.Tensor]:

@@ -127,6 +127,13 @@ class SlotRunner:
         return ended
 
 
+def without_frames(traj: Trajectory) -> Trajectory:
+    """The trajectory minus its observations (the records on disk keep them)."""
+    import dataclasses
+
+    return dataclasses.replace(traj, obs={})
+
+
 def collect(
     adapter: PolicyAdapter,
     pool: Any,
@@ -141,18 +148,24 @@ def collect(
     record: bool = True,
     out: RolloutSet | None = None,
     progress: Callable[[int], None] | None = None,
+    keep_frames: bool = True,
 ) -> tuple[list[Trajectory], list[Outcome]]:
     """Run one episode per seed with `goal`, batching inference over the pool's slots.
 
     With `out`, episodes already recorded there are loaded instead of re-run (resume), and
     each new episode is written as soon as it ends. `progress(k)` is called as k episodes end.
+    With `keep_frames=False` (and `out`), the returned trajectories keep actions, rewards and
+    outcome but not their observations, which live only in the records (goalbank.streaming).
     """
+    if not keep_frames and out is None:
+        raise GoalbankError("keep_frames=False needs a RolloutSet to keep the frames in", hint="pass out=...")
     req = CollectRequest(list(seeds), max_steps, scenario, goal_ref, salt, deterministic, record)
     if len(set(req.seeds)) != len(req.seeds):
         raise GoalbankError("duplicate seeds in a collection", hint="each episode is identified by its seed")
     done: dict[int, Trajectory] = {}
     if out is not None:
-        done = {t.seed: t for t in out.load(sorted(out.done_seeds() & set(req.seeds)))}
+        done = {t.seed: t if keep_frames else without_frames(t)
+                for t in out.load(sorted(out.done_seeds() & set(req.seeds)))}
         if progress and done:
             progress(len(done))
     outcomes = {s: Outcome(s, t.success, t.ret, t.length) for s, t in done.items()}
@@ -169,6 +182,8 @@ def collect(
                     done[ep.seed] = ep.to_trajectory(scenario, goal_ref)
                     if out is not None:
                         out.write(done[ep.seed])
+                        if not keep_frames:
+                            done[ep.seed] = without_frames(done[ep.seed])
                 if progress:
                     progress(1)
                 if queue:

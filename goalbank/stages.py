@@ -105,6 +105,7 @@ def collect_stage(
             trajs, _ = collect(
                 adapter, pool, goal, seeds, max_steps=ctx.spec.max_steps, scenario="train",
                 goal_ref=label, salt=salt, out=out, progress=advance,
+                keep_frames=not (cfg.stream_logps and out is not None),
             )
     finally:
         if own:
@@ -184,7 +185,7 @@ def optimise_select_gate(
     checkpoint of a run that used all its epochs, optimise another block from it (up to
     `max_epochs` in all): a step limit never ends an improving iteration by itself."""
     cfg = ctx.cfg
-    logps = PairLogps(trainable, ctx.adapter, collected.trajectories, pairs, cfg)  # once per iteration
+    logps = PairLogps(trainable, ctx.adapter, collected.trajectories, pairs, cfg, collected.rollouts)  # once per iteration
     opt = optimise_stage(ctx, trainable, collected, pairs, label, logps=logps)
     verdict = select_and_gate(ctx, trainable, opt, val, iteration)
     while cfg.max_epochs and verdict.selection and opt.stop_reason == "max_epochs":

@@ -37,6 +37,8 @@ MINECRAFT_TUNING: dict[str, Any] = {
     "preflight_episodes": 100,
     "envs": 8,
     "logp_batch": 16,
+    # 400 rollouts x 200 frames are ~12 GB of frames: read them from the records 16 at a time
+    "stream_logps": True,
 }
 
 Logits = dict[str, torch.Tensor]
