@@ -158,6 +158,10 @@ class PolicyAdapter(ABC):
     #: adapter that does neither is refused when its class is defined, so no adapter can leak
     #: one episode's memory into the next by forgetting it.
     stateless: ClassVar[bool] = False
+    #: True if `act` may run in a background thread while this thread steps environments and
+    #: starts episodes (no adapter-wide mutable state touched by `act`): in-process rollouts
+    #: then overlap the policy with the simulator (goalbank.rollout.run_pipelined).
+    concurrent_act: ClassVar[bool] = False
 
     _fingerprint: str | None = None
     #: The `-O key=value` options this adapter was built with (set by `Family.build_adapter`).

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from goalbank.errors import GoalbankError
+from goalbank.pools.slot_group import SlotGroup
 from goalbank.protocol import PolicyAdapter, Trajectory
 from goalbank.records import RolloutSet
 from goalbank.threads import ThreadChooser, restored_threads
@@ -100,14 +101,21 @@ class SlotRunner:
 
     def step(self) -> list[tuple[int, RunningEpisode]]:
         """Act in every busy slot and step the pool; returns the (slot, episode) pairs that ended."""
-        a = self.adapter
+        return self.advance(self.decide())
+
+    def decide(self) -> Any:
+        """The policy's actions for every busy slot (this may run in a background thread)."""
         dummy = next(o for o in self.obs_now if o is not None)  # idle slots get a copy, never used
         batch = {k: np.stack([(o if o is not None else dummy)[k] for o in self.obs_now]) for k in dummy}
         gens = None
         if not self.req.deterministic:
             gens = [r.generator if r is not None else torch.Generator() for r in self.running]
-        with self.threads.step():
-            out = a.act(batch, self.state, self.goal, gens)
+        with torch.no_grad(), self.threads.step():
+            return self.adapter.act(batch, self.state, self.goal, gens)
+
+    def advance(self, out: Any) -> list[tuple[int, RunningEpisode]]:
+        """Step the pool with `out`'s actions; returns the (slot, episode) pairs that ended."""
+        a = self.adapter
         self.state = out.state
         res = self.pool.step([a.env_action(out.actions, i) if r else None for i, r in enumerate(self.running)])
         ended = []
@@ -125,6 +133,44 @@ class SlotRunner:
             else:
                 self.obs_now[i] = a.preprocess(res.obs[i])
         return ended
+
+
+def run_sequential(runner: SlotRunner, on_end: Callable[[SlotRunner, int, RunningEpisode], None]) -> None:
+    while runner.busy():
+        for slot, ep in runner.step():
+            on_end(runner, slot, ep)
+
+
+def run_pipelined(a: SlotRunner, b: SlotRunner, on_end: Callable[[SlotRunner, int, RunningEpisode], None]) -> None:
+    """Two halves of one in-process pool: while one half's environments step in this thread,
+    the policy acts for the other half in a background thread (torch releases the GIL inside
+    its kernels), so the policy's time hides behind the simulator's on a second core."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def advance(r: SlotRunner, out: Any) -> None:
+        for slot, ep in r.advance(out):
+            on_end(r, slot, ep)
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="goalbank-policy") as policy:
+        pending_b = b.decide() if b.busy() else None
+        while a.busy() or b.busy() or pending_b is not None:
+            fut_a = policy.submit(a.decide) if a.busy() else None
+            if pending_b is not None:
+                advance(b, pending_b)
+            pending_a = fut_a.result() if fut_a is not None else None
+            fut_b = policy.submit(b.decide) if b.busy() else None
+            if pending_a is not None:
+                advance(a, pending_a)
+            pending_b = fut_b.result() if fut_b is not None else None
+
+
+def pipelines(adapter: PolicyAdapter, pool: Any, n_seeds: int) -> bool:
+    """Pipelining pays with an in-process pool, an adapter whose `act` may run in a second
+    thread, a spare core, and enough episodes to keep both halves busy."""
+    from goalbank.threads import usable_cores
+
+    return (getattr(adapter, "concurrent_act", False) and getattr(pool, "workers", 0) == 0
+            and pool.num_envs >= 8 and n_seeds >= pool.num_envs and usable_cores() >= 2)
 
 
 def without_frames(traj: Trajectory) -> Trajectory:
@@ -170,22 +216,33 @@ def collect(
             progress(len(done))
     outcomes = {s: Outcome(s, t.success, t.ret, t.length) for s, t in done.items()}
     queue = [s for s in reversed(req.seeds) if s not in done]
-    runner = SlotRunner(adapter, pool, goal, req)
-    for slot in range(min(pool.num_envs, len(queue))):
-        runner.start(slot, queue.pop())
-    with torch.no_grad(), restored_threads():
-        while runner.busy():
-            for slot, ep in runner.step():
-                ret = float(np.asarray(ep.rewards, dtype=np.float32).sum())  # as Trajectory.ret sums it
-                outcomes[ep.seed] = Outcome(ep.seed, ep.success, ret, len(ep.rewards))
-                if record:
-                    done[ep.seed] = ep.to_trajectory(scenario, goal_ref)
-                    if out is not None:
-                        out.write(done[ep.seed])
-                        if not keep_frames:
-                            done[ep.seed] = without_frames(done[ep.seed])
-                if progress:
-                    progress(1)
-                if queue:
-                    runner.start(slot, queue.pop())
+
+    def on_end(runner: SlotRunner, slot: int, ep: RunningEpisode) -> None:
+        ret = float(np.asarray(ep.rewards, dtype=np.float32).sum())  # as Trajectory.ret sums it
+        outcomes[ep.seed] = Outcome(ep.seed, ep.success, ret, len(ep.rewards))
+        if record:
+            done[ep.seed] = ep.to_trajectory(scenario, goal_ref)
+            if out is not None:
+                out.write(done[ep.seed])
+                if not keep_frames:
+                    done[ep.seed] = without_frames(done[ep.seed])
+        if progress:
+            progress(1)
+        if queue:
+            runner.start(slot, queue.pop())
+
+    with restored_threads():
+        if pipelines(adapter, pool, len(queue)):
+            half = pool.num_envs // 2
+            runners = [SlotRunner(adapter, SlotGroup(pool, range(lo, hi)), goal, req, ThreadChooser((1,)))
+                       for lo, hi in ((0, half), (half, pool.num_envs))]
+        else:
+            runners = [SlotRunner(adapter, pool, goal, req)]
+        for r in runners:
+            for slot in range(min(r.pool.num_envs, len(queue))):
+                r.start(slot, queue.pop())
+        if len(runners) == 2:
+            run_pipelined(*runners, on_end)
+        else:
+            run_sequential(runners[0], on_end)
     return [done[s] for s in req.seeds if s in done], [outcomes[s] for s in req.seeds]

@@ -222,3 +222,32 @@ def test_corridor_is_a_real_env() -> None:
     pos = obs["pos"]
     _, r, term, _, info = env.step(1)
     assert env.pos == pos + 1 and r == float(info["success"]) and term == (env.pos in (0, 4))
+
+
+def test_pipelined_collection_gives_exactly_the_sequential_episodes(monkeypatch) -> None:
+    """Two half-pools with the policy in a background thread: every episode (actions, rewards,
+    outcome) is the one the plain loop produces, since an episode depends on its seed alone."""
+    import goalbank.rollout as rollout
+    from goalbank.envs import env_factory
+    from goalbank.pools import make_pool
+    from goalbank.registry import get_family
+    from goalbank.tasks import load_task
+
+    spec = load_task("pickup_blue_box")
+    adapter = get_family("babyai").build_adapter(spec, {})
+    goal = adapter.initial_goal(spec.prompt)
+
+    def run(pipelined: bool):
+        monkeypatch.setattr(rollout, "pipelines", lambda *a: pipelined)
+        pool = make_pool(env_factory(spec, "train", adapter), 16)
+        try:
+            return rollout.collect(adapter, pool, goal, list(range(48)), max_steps=spec.max_steps,
+                                   scenario="train", goal_ref="p", salt="t")
+        finally:
+            pool.close()
+
+    (seq, seq_out), (pipe, pipe_out) = run(False), run(True)
+    assert [(o.seed, o.success, o.length) for o in seq_out] == [(o.seed, o.success, o.length) for o in pipe_out]
+    for a, b in zip(seq, pipe, strict=True):
+        assert np.array_equal(a.actions["action"], b.actions["action"]) and np.array_equal(a.rewards, b.rewards)
+        assert np.array_equal(a.obs["image"], b.obs["image"])
