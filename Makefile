@@ -9,30 +9,32 @@ DEMO_BANK ?= $(CURDIR)/.demo-bank
 
 .PHONY: venv demo bank-demo test lint bench clean
 
-$(VENV)/.installed-$(EXTRAS): pyproject.toml constraints.txt requirements-minestudio.txt
+# One marker per extra: `make demo` installs the embedded default only (goalbank[demo]),
+# `make test` everything the suite imports (goalbank[test] plus MineStudio without its deps).
+$(VENV)/.installed-%: pyproject.toml constraints.txt requirements-minestudio.txt
 	@test -x $(PY) || $$(scripts/find-python) -m venv $(VENV)
-	$(PY) -m pip install $(PIP_FLAGS) -e '.[$(EXTRAS)]'
-	$(PY) -m pip install $(PIP_FLAGS) --no-deps -r requirements-minestudio.txt
+	$(PY) -m pip install $(PIP_FLAGS) -e '.[$*]'
+	@if [ "$*" = test ]; then $(PY) -m pip install $(PIP_FLAGS) --no-deps -r requirements-minestudio.txt; fi
 	@touch $@
 
 venv: $(VENV)/.installed-$(EXTRAS)
 
 # The main job on the embedded default: tune a shipped BabyAI task with PGT, then prove every
 # stored goal still works. Uses its own bank folder (.demo-bank) unless DEMO_BANK is set.
-demo: venv
+demo: $(VENV)/.installed-demo
 	GOALBANK_HOME=$(DEMO_BANK) $(VENV)/bin/goalbank tune $(DEMO_TASK) --tag prod
 	GOALBANK_HOME=$(DEMO_BANK) $(VENV)/bin/goalbank eval --all --baseline --plot $(DEMO_BANK)/eval.png
 
-bank-demo: venv
+bank-demo: $(VENV)/.installed-demo
 	GOALBANK_HOME=$(DEMO_BANK) $(PY) examples/bank_demo.py
 
-lint: venv
+lint: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check goalbank adapters cli tests benchmarks examples
 
-test: venv lint
+test: $(VENV)/.installed-test lint
 	$(VENV)/bin/pytest $(PYTEST_ARGS)
 
-bench: venv
+bench: $(VENV)/.installed-test
 	$(PY) benchmarks/bank_bench.py
 
 clean:
