@@ -173,6 +173,16 @@ def pipelines(adapter: PolicyAdapter, pool: Any, n_seeds: int) -> bool:
             and pool.num_envs >= 8 and n_seeds >= pool.num_envs and usable_cores() >= 2)
 
 
+def make_runners(adapter: PolicyAdapter, pool: Any, goal: torch.Tensor, req: CollectRequest,
+                 n_seeds: int) -> list[SlotRunner]:
+    """Two half-pool runners when pipelining pays (`pipelines`), else one over the whole pool."""
+    if not pipelines(adapter, pool, n_seeds):
+        return [SlotRunner(adapter, pool, goal, req)]
+    half = pool.num_envs // 2  # the policy thread uses one intra-op thread: the other core steps envs
+    return [SlotRunner(adapter, SlotGroup(pool, range(lo, hi)), goal, req, ThreadChooser((1,)))
+            for lo, hi in ((0, half), (half, pool.num_envs))]
+
+
 def without_frames(traj: Trajectory) -> Trajectory:
     """The trajectory minus its observations (the records on disk keep them)."""
     import dataclasses
@@ -232,12 +242,7 @@ def collect(
             runner.start(slot, queue.pop())
 
     with restored_threads():
-        if pipelines(adapter, pool, len(queue)):
-            half = pool.num_envs // 2
-            runners = [SlotRunner(adapter, SlotGroup(pool, range(lo, hi)), goal, req, ThreadChooser((1,)))
-                       for lo, hi in ((0, half), (half, pool.num_envs))]
-        else:
-            runners = [SlotRunner(adapter, pool, goal, req)]
+        runners = make_runners(adapter, pool, goal, req, len(queue))
         for r in runners:
             for slot in range(min(r.pool.num_envs, len(queue))):
                 r.start(slot, queue.pop())
