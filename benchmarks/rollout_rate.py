@@ -4,7 +4,8 @@ In one process, on the shipped BabyAI policy and `pickup_blue_box`'s training en
 
   raw      64 minigrid envs stepped with random actions (no policy): the simulator's rate;
   collect  `goalbank.rollout.collect` with the policy at workers = 0 and its automatic thread
-           policy, on the same number of env slots;
+           policy and pipelining, on the same number of env slots;
+  before   the same collection as it ran before (one loop over the pool, torch's own threads);
 
 each measured idle and again while a CPU-bound process runs beside it (`--load`: one busy
 process per core but one, started by this script). Then the process pool: steps/s with 1 and
@@ -22,6 +23,8 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -75,11 +78,29 @@ def collect_rate(spec: Any, adapter: Any, goal: torch.Tensor, envs: int, episode
             pool.close()
 
 
-def measure(spec: Any, adapter: Any, goal: torch.Tensor, args: argparse.Namespace) -> tuple[float, float]:
+@contextmanager
+def as_before() -> Iterator[None]:
+    """Collection as it was before issue 13: one loop over the whole pool, torch's own threads."""
+    import goalbank.rollout as rollout
+    from goalbank.threads import ThreadChooser
+
+    saved = rollout.pipelines, ThreadChooser.for_rollouts
+    rollout.pipelines = lambda *a: False
+    ThreadChooser.for_rollouts = classmethod(lambda cls, workers: cls(candidates=(torch.get_num_threads(),)))
+    try:
+        yield
+    finally:
+        rollout.pipelines, ThreadChooser.for_rollouts = saved
+
+
+def measure(spec: Any, adapter: Any, goal: torch.Tensor, args: argparse.Namespace) -> tuple[float, float, float]:
+    """(raw env rate, collect now, collect as before) in steps/s."""
     collect_rate(spec, adapter, goal, args.envs, args.envs)  # warm-up
     c = collect_rate(spec, adapter, goal, args.envs, args.episodes)
+    with as_before():
+        b = collect_rate(spec, adapter, goal, args.envs, args.episodes)
     r = raw_rate(spec, adapter, args.envs, args.episodes * spec.max_steps // 2)
-    return r, c
+    return r, c, b
 
 
 def main() -> None:
@@ -93,8 +114,9 @@ def main() -> None:
     cores = usable_cores()
     print(f"{cores} usable cores, torch {torch.get_num_threads()} thread(s) before collection")
 
-    raw, col = measure(spec, adapter, goal, args)
-    print(f"idle:   raw {raw:7.0f} steps/s  collect {col:7.0f} steps/s  collect/raw = {col / raw:.2f} (target >= 0.8)")
+    raw, col, old = measure(spec, adapter, goal, args)
+    print(f"idle:   raw {raw:7.0f} steps/s  collect {col:7.0f} steps/s  collect/raw = {col / raw:.2f} (target >= 0.8); "
+          f"before: {old:.0f} steps/s = {old / raw:.2f}")
 
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
@@ -103,13 +125,13 @@ def main() -> None:
         p.start()
     try:
         time.sleep(1.0)
-        raw_l, col_l = measure(spec, adapter, goal, args)
+        raw_l, col_l, old_l = measure(spec, adapter, goal, args)
     finally:
         stop.set()
         for p in neighbours:
             p.join(timeout=5)
     print(f"loaded: raw {raw_l:7.0f} steps/s  collect {col_l:7.0f} steps/s  collect/raw = {col_l / raw_l:.2f} "
-          f"(target >= 0.8; {len(neighbours)} CPU-bound neighbour(s))")
+          f"(target >= 0.8; {len(neighbours)} CPU-bound neighbour(s)); before: {old_l:.0f} steps/s = {old_l / raw_l:.2f}")
 
     t0 = time.perf_counter()
     pool2 = make_pool(env_factory(spec, "train", adapter), args.envs, 2)

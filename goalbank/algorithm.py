@@ -139,11 +139,15 @@ def run_iteration(ctx: TuningContext, g_ref: torch.Tensor, label: str, it: int, 
                   folder: IterationFolder, val: ValidationScores, fresh: ValidationScores) -> IterationResult:
     """One PGT iteration: collect -> pair -> optimise -> select and gate -> test its gain."""
     cfg, salt = ctx.cfg, f"train-{ctx.cfg.seed}-{it}"
+    seconds: dict[str, float] = {}
+    timed = phase_timer(seconds)
     out = open_rollout_set(ctx, folder.rollouts_dir, g_ref, label, salt)
-    collected = collect_iteration(ctx, g_ref, seed_offset, label=label, salt=salt, out=out)
+    with timed("collect"):
+        collected = collect_iteration(ctx, g_ref, seed_offset, label=label, salt=salt, out=out)
     trajs = collected.trajectories
     record: dict[str, Any] = {"iteration": it, "version": None, "n_rollouts": len(trajs), "n_success": sum(t.success for t in trajs),
-                              "rollout_dir": str(out.root), "train_seeds": [collected.seeds[0], collected.seeds[-1]]}
+                              "rollout_dir": str(out.root), "train_seeds": [collected.seeds[0], collected.seeds[-1]],
+                              "seconds": seconds}
     if cfg.pair_mode == "success" and record["n_success"] == len(trajs):
         msg = f"iteration {it}: all {len(trajs)} rollouts succeeded; nothing to prefer, the goal is kept"
         ctx.log(msg)
@@ -151,13 +155,15 @@ def run_iteration(ctx: TuningContext, g_ref: torch.Tensor, label: str, it: int, 
     pairs = pair_stage(RankedPairs(cfg.pair_mode, cfg.pairs), collected, seed=cfg.seed * 1000 + it)
     folder.write("pairs.json", {**pairs.to_dict(), "ids": [t.id for t in trajs]})
     trainable = GoalTrainable(ctx.adapter, g_ref, cfg)
-    opt, verdict = optimise_select_gate(ctx, trainable, collected, pairs, val, it)
+    with timed("optimise, select and gate"):
+        opt, verdict = optimise_select_gate(ctx, trainable, collected, pairs, val, it)
     record.update({"outcome": verdict.outcome, "gate": verdict.gate, "checkpoint_selection": verdict.selection,
                    "pairs": len(pairs), "pair_mode": pairs.mode, "optimize": opt.summary(), "history": opt.history})
     if not verdict.accepted:
         ctx.log(f"[yellow]{verdict.message}[/]")
         return IterationResult({**record, "note": verdict.message}, g_ref)
-    record["gain_test"] = test = gain_test(trainable, verdict.candidate, fresh) if cfg.stop_rule == "significance" else None
+    with timed("stop test"):
+        record["gain_test"] = test = gain_test(trainable, verdict.candidate, fresh) if cfg.stop_rule == "significance" else None
     if test is not None and test["diff"]["hi"] < 0:  # the gate's seeds liked it, fresh seeds show a real loss
         d = test["diff"]
         msg = (f"iteration {it}'s goal is significantly worse on {test['episodes']} fresh validation seeds "
@@ -261,26 +267,32 @@ def tune(
     g0, parent = start_goal(spec, adapter, bank, start)
     run = open_run(ctx, bank, g0, start, run_dir, runs_root_dir)
     report = TuneReport(task=spec.name, adapter=adapter.name, run_dir=str(run.path))
+    timed = phase_timer(report.seconds)
     with RunPools(spec, cfg.envs, cfg.workers, cfg.pool) as ctx.pools:  # one pool per split for the run
-        report.baseline = cached_evaluation(ctx, run, "baseline", g0, "prompt" if start is None else start)
+        with timed("baseline"):
+            report.baseline = cached_evaluation(ctx, run, "baseline", g0, "prompt" if start is None else start)
         first = g0
         if start is None:
-            report.preflight = cached(run, "preflight.json", lambda: goal_effect(ctx, g0, report.baseline["id"]))
+            with timed("preflight"):
+                report.preflight = cached(run, "preflight.json", lambda: goal_effect(ctx, g0, report.baseline["id"]))
             if (message := preflight_message(report.preflight)) is not None:
                 report.notes.append(message)
                 ctx.log(f"[yellow]{message}[/]")
-            choice = cached_start(ctx, bank, run, g0)
+            with timed("start"):
+                choice = cached_start(ctx, bank, run, g0)
             report.start, first = choice.to_dict(), choice.goal
             if choice.source != "prompt":
                 ctx.log(f"starting from {choice.label}: {choice.evidence_line()}")
-        steps = run_iterations(ctx, run, first, report)
+        with timed("iterations"):
+            steps = run_iterations(ctx, run, first, report)
         for step in steps:
             report.notes += [step.record["note"]] if step.record.get("note") else []
         if report.stopped:
             report.notes.append(f"stopped: {report.stopped}")
-        if start is None:  # the baseline version, whatever the iterations decided
-            report.prompt_version = parent = store_prompt_goal(bank, ctx, g0, report.baseline)
-        store_accepted(bank, ctx, run, report, steps, parent)
+        with timed("evaluation and storage"):
+            if start is None:  # the baseline version, whatever the iterations decided
+                report.prompt_version = parent = store_prompt_goal(bank, ctx, g0, report.baseline)
+            store_accepted(bank, ctx, run, report, steps, parent)
     if tag is not None:
         from goalbank.tagging import tag_if_better
 
@@ -341,6 +353,21 @@ def own_version(bank: Any, task: str, run_dir: str, iteration: int, goal: torch.
             if record.meta.tensor_sha256 == sha and (record.meta.provenance or {}).get("run_dir") == run_dir:
                 return record.meta.version
     return None
+
+
+def phase_timer(seconds: dict[str, float]) -> Callable[[str], Any]:
+    """`with timed("phase"):` adds the block's wall time to `seconds[phase]` (the report's)."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def timed(phase: str) -> Any:
+        t0 = time.monotonic()
+        try:
+            yield
+        finally:
+            seconds[phase] = round(seconds.get(phase, 0.0) + time.monotonic() - t0, 2)
+
+    return timed
 
 
 def cached(run: Any, name: str, compute: Callable[[], Any]) -> Any:

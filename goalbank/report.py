@@ -24,6 +24,7 @@ class TuneReport:
     stopped: str = ""  # why the loop ended (budget, no significant gain, nothing to prefer, ...)
     tagged: str | None = None
     notes: list[str] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)  # wall time per phase (where a tune's time goes)
 
     def comparison(self, split: str) -> list[dict[str, Any]]:
         """Each iteration against the prompt on paired seeds: mean, CI, paired difference."""
@@ -54,6 +55,7 @@ class TuneReport:
             "stopped": self.stopped,
             "tagged": self.tagged,
             "notes": self.notes,
+            "seconds": self.seconds,
             "iterations": self.iterations,
             "comparison": {
                 s: [
