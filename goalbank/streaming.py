@@ -23,7 +23,7 @@ from typing import Any
 import torch
 
 from goalbank.errors import GoalbankError
-from goalbank.fileio import atomic_write_bytes
+from goalbank.fileio import atomic_write_bytes, stable_digest
 from goalbank.losses import sequence_logps
 from goalbank.protocol import PolicyAdapter, TrajectoryBatch
 from goalbank.records import RolloutSet
@@ -56,7 +56,8 @@ class StreamedLogProbs:
         """Chunk k's goal-independent features: computed once, then read back (memory-mapped)."""
         if self.cache_dir is None:
             return None
-        path = self.cache_dir / f"{self.key}-{k}-{len(self.chunks[k])}.pt"
+        seeds = ",".join(str(self.seeds[i]) for i in self.chunks[k])
+        path = self.cache_dir / f"{self.key}-{stable_digest(seeds, 16)}.pt"  # the policy and the chunk's episodes
         if path.is_file():
             return torch.load(path, mmap=True, weights_only=True, map_location=adapter.placement.device)
         with torch.no_grad():
