@@ -33,8 +33,8 @@ class ThreadChooser:
     """Probe each candidate thread count for `probe_steps` steps, then use the faster one."""
 
     candidates: tuple[int, ...]
-    probe_steps: int = 4
-    reprobe_every: int = 400
+    probe_steps: int = 8
+    reprobe_every: int = 1000
     timings: dict[int, list[float]] = field(default_factory=dict)
     chosen: int | None = None
     steps_since_probe: int = 0

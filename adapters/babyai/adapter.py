@@ -38,7 +38,6 @@ def read_card(path: Path) -> dict[str, Any]:
 
 class BabyAIAdapter(PolicyAdapter):
     name = "babyai"
-    concurrent_act = True  # act reads only its arguments and frozen weights
     # the measured recipe (shared/notes/pgt-pitfalls.md): unit-norm goal, small steps
     tuning_defaults: ClassVar[dict[str, Any]] = {
         # lr 3e-3 with projection back to the prompt's norm (the sphere the policy was trained

@@ -22,7 +22,6 @@ from goalbank.protocol import (
 
 class ToyAdapter(PolicyAdapter):
     name = "toy"
-    concurrent_act = True  # act reads only its arguments and frozen weights
     tuning_defaults: ClassVar[dict[str, Any]] = {
         "lr": 0.05,
         "rollouts": 200,
