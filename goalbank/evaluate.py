@@ -23,9 +23,8 @@ import numpy as np
 import torch
 from rich.progress import Progress
 
-from goalbank.envs import env_factory
 from goalbank.errors import GoalbankError, IncompatibleGoalError
-from goalbank.pools import make_pool
+from goalbank.pools.run_pools import leased_pool
 from goalbank.progress import bar
 from goalbank.protocol import PolicyAdapter
 from goalbank.rollout import Outcome, collect
@@ -125,26 +124,20 @@ def evaluate_goal(
     With `pools` (a goalbank.pools.run_pools.RunPools) the run's open pool is used and left
     open; otherwise a pool is built for this call and closed after it."""
     seeds = spec.split(split).seeds.seeds(episodes, offset=offset)
-    own = pools is None
-    env_pool = make_pool(env_factory(spec, split, adapter), min(envs, len(seeds)), workers, pool) if own \
-        else pools.get(split, adapter)
-    try:
-        with bar(progress, f"eval {label or spec.name} [{split}]", len(seeds)) as advance:
-            _, outcomes = collect(
-                adapter,
-                env_pool,
-                goal,
-                seeds,
-                max_steps=spec.max_steps,
-                scenario=split,
-                goal_ref=label,
-                salt=EVAL_SALT,
-                record=False,
-                progress=advance,
-            )
-    finally:
-        if own:
-            env_pool.close()
+    lease = leased_pool(pools, spec, split, adapter, min(envs, len(seeds)), workers, pool)
+    with lease as env_pool, bar(progress, f"eval {label or spec.name} [{split}]", len(seeds)) as advance:
+        _, outcomes = collect(
+            adapter,
+            env_pool,
+            goal,
+            seeds,
+            max_steps=spec.max_steps,
+            scenario=split,
+            goal_ref=label,
+            salt=EVAL_SALT,
+            record=False,
+            progress=advance,
+        )
     values = outcome_values(spec, outcomes)
     return SplitResult(
         split=split,

@@ -214,10 +214,15 @@ class PolicyAdapter(ABC):
         if placement == self.placement:
             return
         _ = self.fingerprint
-        for module in self.modules():
-            placement.place(module)
+        self.move_modules(placement)
         self.placement = placement
         self.on_placed()
+
+    def move_modules(self, placement: Placement) -> None:
+        """Move and cast `modules()`; override for networks with their own precision rules
+        (MineStudio's run under autocast, SmolVLA casts only its VLM)."""
+        for module in self.modules():
+            placement.place(module)
 
     def on_placed(self) -> None:  # noqa: B027 (an optional hook: most adapters need nothing)
         """Hook for adapters that keep tensors of their own outside `modules()` (token ids)."""

@@ -22,11 +22,10 @@ import numpy as np
 import torch
 
 from goalbank.config import TuneConfig
-from goalbank.envs import env_factory
 from goalbank.evaluate import SplitResult, evaluate_goal
 from goalbank.optimize import OptimizeResult, PairLogps, optimize
 from goalbank.pairs import Pairs, load_labelled_pairs, select_success, select_top_bottom
-from goalbank.pools import make_pool
+from goalbank.pools.run_pools import leased_pool
 from goalbank.progress import bar
 from goalbank.protocol import PolicyAdapter, Trajectory
 from goalbank.records import RolloutSet, goal_sha256
@@ -97,19 +96,13 @@ def collect_stage(
     """Roll out `goal` (with `adapter`, default the run's) on training `seeds`, recording episodes."""
     adapter = adapter or ctx.adapter
     cfg = ctx.cfg
-    own = ctx.pools is None
-    pool = make_pool(env_factory(ctx.spec, "train", adapter), min(cfg.envs, len(seeds)), cfg.workers, cfg.pool) \
-        if own else ctx.pools.get("train", adapter)
-    try:
-        with bar(ctx.progress, f"rollouts ({label})", len(seeds)) as advance:
-            trajs, _ = collect(
-                adapter, pool, goal, seeds, max_steps=ctx.spec.max_steps, scenario="train",
-                goal_ref=label, salt=salt, out=out, progress=advance,
-                keep_frames=not (cfg.stream_logps and out is not None),
-            )
-    finally:
-        if own:
-            pool.close()
+    lease = leased_pool(ctx.pools, ctx.spec, "train", adapter, min(cfg.envs, len(seeds)), cfg.workers, cfg.pool)
+    with lease as pool, bar(ctx.progress, f"rollouts ({label})", len(seeds)) as advance:
+        trajs, _ = collect(
+            adapter, pool, goal, seeds, max_steps=ctx.spec.max_steps, scenario="train",
+            goal_ref=label, salt=salt, out=out, progress=advance,
+            keep_frames=not (cfg.stream_logps and out is not None),
+        )
     return Collected(trajs, list(seeds), label, out)
 
 

@@ -261,9 +261,7 @@ def test_a_kill_right_after_a_put_does_not_store_that_goal_twice(tmp_path: Path,
 def test_a_tune_keeps_one_env_pool_per_split_open_for_the_whole_run(tmp_path: Path, monkeypatch) -> None:
     """A worker pool costs seconds to start: the run builds one per split, however many
     evaluations and collections it runs, and closes each once."""
-    import goalbank.evaluate
     import goalbank.pools.run_pools
-    import goalbank.stages
     from goalbank.pools import make_pool
 
     built, closed = [], []
@@ -275,12 +273,8 @@ def test_a_tune_keeps_one_env_pool_per_split_open_for_the_whole_run(tmp_path: Pa
         pool.close = lambda: (closed.append(pool), real_close())
         return pool
 
-    def forbidden(*a, **k):
-        raise AssertionError("a stage built its own pool during a tune")
-
+    # every pool, the run's and any a stage would build for itself, comes from here
     monkeypatch.setattr(goalbank.pools.run_pools, "make_pool", counting)
-    monkeypatch.setattr(goalbank.evaluate, "make_pool", forbidden)
-    monkeypatch.setattr(goalbank.stages, "make_pool", forbidden)
     cfg = _cfg(stop_rule="fixed", iterations=2, preflight_episodes=50, start_from="best")
     report = tune(load_task("toy_right"), ToyAdapter(), GoalBank(tmp_path / "bank"), cfg, log=lambda m: None)
     assert len(report.iterations) == 2

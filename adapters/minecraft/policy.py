@@ -115,14 +115,10 @@ class MinePolicyAdapter(PolicyAdapter):
         raise NotImplementedError
 
     # --- protocol --------------------------------------------------------------------------
-    def place(self, placement: Placement) -> None:
+    def move_modules(self, placement: Placement) -> None:
         """MineStudio's networks are written for float32 weights: move them to the device and
         run them under autocast in the compute dtype (how MineStudio trains in bf16)."""
-        if placement == self.placement:
-            return
-        _ = self.fingerprint
         self.policy.to(device=placement.device)
-        self.placement = placement
 
     def modules(self) -> Iterable[torch.nn.Module]:
         return [self.policy]
@@ -145,7 +141,7 @@ class MinePolicyAdapter(PolicyAdapter):
         return {"image": image}
 
     def placed_state(self, batch_size: int) -> list[torch.Tensor]:
-        """The policy's fresh recurrent state on its device, floating parts in its dtype."""
+        """The policy's fresh recurrent state on its device (float32: autocast runs the rest)."""
         return [s.to(self.placement.device) for s in self._policy_state(batch_size)]
 
     def initial_state(self, batch_size: int) -> list[torch.Tensor]:

@@ -235,22 +235,21 @@ class LeRobotFlowVLAAdapter(PolicyAdapter):
         if prompt is not None:
             self.set_prompt(prompt)
 
-    def place(self, placement: Placement) -> None:
+    def move_modules(self, placement: Placement) -> None:
         """LeRobot's own mixed precision: the VLM in the compute dtype (as lerobot loads
         smolvla_base, bfloat16), the action expert and the state/action projections in float32
         (its attention and flow head upcast to float32); inputs stay float32 and the VLM casts
-        its images itself. The preprocessor moves model inputs to the device."""
-        if placement == self.placement:
-            return
-        from lerobot.processor import DeviceProcessorStep
-
-        _ = self.fingerprint  # identity: the weights as loaded
+        its images itself."""
         self.policy.to(device=placement.device)
         self.vlm_module().to(dtype=placement.dtype)
-        self.placement = placement
+
+    def on_placed(self) -> None:
+        """LeRobot's preprocessor moves model inputs itself: point it at the device."""
+        from lerobot.processor import DeviceProcessorStep
+
         for i, step in enumerate(self.preprocessor.steps):
             if isinstance(step, DeviceProcessorStep):
-                self.preprocessor.steps[i] = DeviceProcessorStep(device=str(placement.device))
+                self.preprocessor.steps[i] = DeviceProcessorStep(device=str(self.placement.device))
 
     def vlm_module(self) -> torch.nn.Module:
         """The vision-language backbone that a low-precision placement casts."""

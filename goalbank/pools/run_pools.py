@@ -8,6 +8,8 @@ and every slot is reset with that seed before it runs.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from goalbank.pools import make_pool
@@ -42,4 +44,21 @@ class RunPools:
         self.close()
 
 
-__all__ = ["RunPools"]
+@contextmanager
+def leased_pool(pools: RunPools | None, spec: Any, split: str, adapter: Any, envs: int, workers: int = 0,
+                kind: str = "process") -> Iterator[Any]:
+    """The run's open pool for `split` (left open), or, outside a run, one built for this
+    block and closed after it."""
+    if pools is not None:
+        yield pools.get(split, adapter)
+        return
+    from goalbank.envs import env_factory
+
+    pool = make_pool(env_factory(spec, split, adapter), envs, workers, kind)
+    try:
+        yield pool
+    finally:
+        pool.close()
+
+
+__all__ = ["RunPools", "leased_pool"]
