@@ -5,7 +5,10 @@ seeds. Goals steer the policy when *any two* of them can be told apart (pitfalls
 1): a poor prompt that scores like the zero goal is still a prompt PGT can fix, as long as
 some goal makes the policy behave differently. Three verdicts, each with its own message:
 
-* `no_effect`: no two goals differ measurably; PGT has nothing to work with;
+* `no_effect`: no two goals differ measurably although some score well above zero; PGT has
+  nothing to work with;
+* `at_floor`: no two goals differ, but every one scores near zero, so the check has no power
+  (a poor prompt beside contrast goals that also fail looks exactly like this);
 * `room_to_gain`: goals steer the policy and the prompt scores well below the best possible;
 * `steers`: goals steer the policy and the prompt is already good (nothing to warn about).
 """
@@ -21,6 +24,8 @@ from goalbank.stats import paired_diff_ci, paired_test
 
 #: below this share of the metric's best (success 1.0), a prompt is said to have room to gain
 ROOM_TO_GAIN_BELOW = 0.5
+#: when every goal's success is below this, "cannot be told apart" says nothing about steering
+FLOOR_BELOW = 0.1
 
 
 def goal_effect(ctx: TuningContext, goal: Any, base: SplitResult) -> dict[str, Any]:
@@ -47,7 +52,8 @@ def goal_effect(ctx: TuningContext, goal: Any, base: SplitResult) -> dict[str, A
 
 def verdict(result: dict[str, Any], metric: str) -> str:
     if not result["goal_matters"]:
-        return "no_effect"
+        scores = [result["prompt"], *(c["score"] for c in result["contrasts"].values())]
+        return "at_floor" if metric == "success" and max(scores) < FLOOR_BELOW else "no_effect"
     if metric == "success" and result["prompt"] < ROOM_TO_GAIN_BELOW:
         return "room_to_gain"
     return "steers"
@@ -64,6 +70,13 @@ def preflight_message(result: dict[str, Any]) -> str | None:
             f"pre-flight: no two of these goals can be told apart ({scores}). PGT needs a goal that steers "
             "the policy; expect no gain, and read any change below as noise unless its CI clears zero."
         )
+    if result["verdict"] == "at_floor":
+        return (
+            f"pre-flight: every goal tried scores near zero ({scores}), so this check cannot tell "
+            "whether goals steer the policy. A poor prompt looks like this too: PGT collects until it "
+            "has enough successes, and its stop test ends the run if an iteration gains nothing. "
+            "Failing episodes run to max_steps, so the first iterations are the slowest."
+        )
     if result["verdict"] == "room_to_gain":
         return (
             f"pre-flight: goals steer this policy, and the prompt has room to gain ({scores}). "
@@ -73,4 +86,4 @@ def preflight_message(result: dict[str, Any]) -> str | None:
     return None
 
 
-__all__ = ["ROOM_TO_GAIN_BELOW", "goal_effect", "preflight_message", "verdict"]
+__all__ = ["FLOOR_BELOW", "ROOM_TO_GAIN_BELOW", "goal_effect", "preflight_message", "verdict"]

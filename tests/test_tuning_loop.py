@@ -174,7 +174,8 @@ def test_a_prompt_that_already_succeeds_concludes_quickly_and_stores_the_baselin
     ("prompt", "contrasts", "pairwise", "expected"),
     [
         (0.02, {"zero goal": 0.04, "wrong": 0.0}, {"prompt vs zero goal": 0.3, "zero goal vs wrong": 0.008}, "room_to_gain"),
-        (0.03, {"zero goal": 0.03, "wrong": 0.02}, {"prompt vs zero goal": 1.0, "zero goal vs wrong": 0.6}, "no_effect"),
+        (0.03, {"zero goal": 0.03, "wrong": 0.02}, {"prompt vs zero goal": 1.0, "zero goal vs wrong": 0.6}, "at_floor"),
+        (0.45, {"zero goal": 0.47, "wrong": 0.44}, {"prompt vs zero goal": 0.7, "zero goal vs wrong": 0.4}, "no_effect"),
         (0.95, {"zero goal": 0.04, "wrong": 0.0}, {"prompt vs zero goal": 1e-9}, "steers"),
     ],
 )
@@ -189,6 +190,8 @@ def test_preflight_verdicts_and_messages(prompt, contrasts, pairwise, expected) 
         assert "no two of these goals can be told apart" in message and "expect no gain" in message
     elif expected == "room_to_gain":
         assert "room to gain" in message and "expect no gain" not in message
+    elif expected == "at_floor":
+        assert "cannot tell" in message and "expect no gain" not in message
     else:
         assert message is None
 
