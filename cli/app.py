@@ -5,7 +5,14 @@ from __future__ import annotations
 import warnings
 
 import typer
-from goalbank.cli import bank_commands, eval_commands, rollout_commands, task_commands, tune_commands
+from goalbank.cli import (
+    bank_commands,
+    eval_commands,
+    reproduce_commands,
+    rollout_commands,
+    task_commands,
+    tune_commands,
+)
 from goalbank.cli.common import fail
 
 from goalbank.errors import GoalbankError
@@ -26,6 +33,7 @@ tune_commands.register_sequence(app)
 task_commands.register(app)
 eval_commands.register(app)
 rollout_commands.register(app)
+reproduce_commands.register(app)
 
 
 def main() -> None:

@@ -149,15 +149,19 @@ class PolicyWeightsTrainable:
 
     use_feature_cache = False  # features depend on the weights being trained
 
-    def __init__(self, adapter: PolicyAdapter, goal: torch.Tensor) -> None:
+    def __init__(self, adapter: PolicyAdapter, goal: torch.Tensor,
+                 params: list[torch.nn.Parameter] | None = None) -> None:
+        """`params`: the weights to train (default all of them; a PEFT baseline passes its own)."""
         self.adapter = adapter
         self.goal = goal.detach().to(adapter.goal_dtype)
         self.reference_adapter = copy.deepcopy(adapter)
-        self.params = [p for m in adapter.modules() for p in m.parameters()]
+        every = [p for m in adapter.modules() for p in m.parameters()]
+        self.params = every if params is None else list(params)
+        chosen = {id(p) for p in self.params}
         for m in adapter.modules():
             m.train(False)  # no dropout; gradients still flow
-        for p in self.params:
-            p.requires_grad_(True)
+        for p in every:
+            p.requires_grad_(id(p) in chosen)
         self.start = self.snapshot()
 
     def parameters(self) -> list[torch.Tensor]:

@@ -9,7 +9,7 @@ overwrites the shared policy, which is what makes earlier tasks degrade.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -41,15 +41,16 @@ def finetune_stage(
     iteration: int,
     progress: Any = None,
     seed_offset: int | None = None,
+    trainable_factory: Callable[[PolicyAdapter, torch.Tensor], PolicyWeightsTrainable] = PolicyWeightsTrainable,
 ) -> dict[str, Any]:
-    """One iteration on one task: collect with the current policy, pair, train all weights,
-    keep the selected checkpoint (the policy is modified in place)."""
+    """One iteration on one task: collect with the current policy, pair, train its weights (all
+    of them, or those `trainable_factory` picks), keep the selected checkpoint (in place)."""
     ctx = TuningContext(spec, adapter, replace(cfg, lr=lr), progress, lambda _msg: None)
     salt = f"ft-{cfg.seed}-{iteration}"
     offset = (iteration - 1) * cfg.rollouts if seed_offset is None else seed_offset
     collected = collect_iteration(ctx, goal, offset, label="prompt", salt=salt)
     pairs = pair_stage(RankedPairs(cfg.pair_mode, cfg.pairs), collected, seed=cfg.seed * 1000 + iteration)
-    trainable = PolicyWeightsTrainable(adapter, goal)
+    trainable = trainable_factory(adapter, goal)
     try:
         opt, verdict = optimise_select_gate(ctx, trainable, collected, pairs, ValidationScores(ctx), iteration,
                                             label=f"weights ({spec.name})")

@@ -1,0 +1,1 @@
+"""One module per experiment of the paper (see goalbank.reproduce.registry for the order)."""

@@ -1,0 +1,69 @@
+"""2. DPO against BC on positives at equal data: the same iterations, rollouts and protocol.
+
+Both tune the goal only. Each method's learning rate is chosen from the same grid by its final
+goal's success on fresh validation seeds (never the eval seeds); the sweep is reported.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from goalbank.reproduce.cells import CellStore
+from goalbank.reproduce.experiment import Experiment
+from goalbank.reproduce.plots import bars
+from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage
+from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
+
+LOSSES = ("dpo", "bc")
+
+
+def swept(runner: Runner, cells: CellStore, task: str, seed: int, loss: str) -> dict[str, Any]:
+    """The goal method's runs over the learning-rate grid, and the sweep's choice."""
+    runs = [runner.goal_cell(cells, task, seed, loss=loss, lr=lr) for lr in runner.cfg.goal_lrs]
+    return {"sweep": {str(r["lr"]): r["sweep_score"] for r in runs}, "chosen": best_of_sweep(runs)}
+
+
+def compare_tasks(runner: Runner) -> tuple[str, ...]:
+    return runner.cfg.tasks[: max(1, min(3, len(runner.cfg.tasks)))]
+
+
+def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
+    rows, diffs = [], []
+    for task in compare_tasks(runner):
+        for seed in runner.cfg.seeds:
+            by = {loss: swept(runner, cells, task, seed, loss) for loss in LOSSES}
+            dpo, bc = (final_stage(by[m]["chosen"]) for m in LOSSES)
+            cell = {"task": task, "seed": seed, "prompt": by["dpo"]["chosen"]["stages"]["prompt"],
+                    "dpo": dpo, "bc": bc, "sweep": {m: by[m]["sweep"] for m in LOSSES},
+                    "lr": {m: by[m]["chosen"]["lr"] for m in LOSSES}}  # fmt: skip
+            rows.append(cell)
+            diffs += [diff(dpo[s], bc[s]) for s in dpo]
+    return {"rows": rows, "verdicts": [verdict("DPO beats BC on positives at equal data", diffs).to_dict()]}
+
+
+def render(result: dict[str, Any]) -> list[str]:
+    body = []
+    for r in result["rows"]:
+        for split in r["dpo"]:
+            body.append([r["task"], r["seed"], split, score(r["prompt"][split]),
+                         f"{score(r['bc'][split])} (lr {r['lr']['bc']:g})", f"{score(r['dpo'][split])} (lr {r['lr']['dpo']:g})",
+                         diff_text(diff(r["dpo"][split], r["bc"][split]))])  # fmt: skip
+    lines = table(["task", "seed", "split", "prompt", "BC (chosen lr)", "DPO (chosen lr)", "DPO − BC [95% CI]"], body)
+    lines += ["", "Learning-rate sweep (final success on the sweep's validation seeds):", ""]
+    lines += table(["task", "seed", "method", "lr → sweep score"],
+                   [[r["task"], r["seed"], m, ", ".join(f"{lr}: {v:.3f}" for lr, v in r["sweep"][m].items())]
+                    for r in result["rows"] for m in LOSSES])  # fmt: skip
+    return lines
+
+
+def plot(result: dict[str, Any], path: Path) -> Path | None:
+    groups = {f"{r['task']} s{r['seed']} {s}": {"prompt": r["prompt"][s], "BC": r["bc"][s], "DPO": r["dpo"][s]}
+              for r in result["rows"] for s in r["dpo"]}  # fmt: skip
+    return bars(groups, path)
+
+
+EXPERIMENT = Experiment(
+    name="dpo_vs_bc", title="DPO against BC on positives, at equal data",
+    claim="DPO beats BC", run=run, render=render, plot=plot,
+)  # fmt: skip

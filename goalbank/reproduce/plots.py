@@ -1,0 +1,71 @@
+"""The report's figures (matplotlib, Agg): iteration curves and grouped bars with 95% CIs."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from goalbank.reproduce.tables import arr
+from goalbank.stats import mean_ci
+
+
+def pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _err(values: Sequence[Sequence[float]]) -> tuple[list[float], list[list[float]]]:
+    ests = [mean_ci(arr(v)) for v in values]
+    return [e.mean for e in ests], [[max(0.0, e.mean - e.lo) for e in ests], [max(0.0, e.hi - e.mean) for e in ests]]
+
+
+def curves(panels: dict[str, dict[str, list[Sequence[float]]]], lines: dict[str, dict[str, float]],
+           xlabels: Sequence[str], path: Path, ylabel: str = "success") -> Path:
+    """One panel per key; each curve a list of per-episode arrays (one per x); dotted lines."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
+    for ax, (title, series) in zip(axes[0], panels.items(), strict=True):
+        for name, points in series.items():
+            m, e = _err(points)
+            ax.errorbar(range(len(m)), m, yerr=e, marker="o", capsize=2, label=name)
+        for name, y in lines.get(title, {}).items():
+            ax.axhline(y, ls=":", color="black", lw=1, label=name)
+        ax.set_xticks(range(len(xlabels)), xlabels, fontsize=7)
+        ax.set_title(title, fontsize=9)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def bars(groups: dict[str, dict[str, Sequence[float]]], path: Path, ylabel: str = "success") -> Path:
+    """Grouped bars: one group per key (a task and split), one bar per method."""
+    plt = pyplot()
+    methods = list(dict.fromkeys(m for g in groups.values() for m in g))
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(groups) * len(methods) / 2), 3.4))
+    width = 0.8 / max(1, len(methods))
+    for i, method in enumerate(methods):
+        keys = [k for k in groups if method in groups[k]]
+        m, e = _err([groups[k][method] for k in keys])
+        xs = [list(groups).index(k) + i * width for k in keys]
+        ax.bar(xs, m, width, yerr=e, capsize=2, label=method)
+    ax.set_xticks([j + 0.4 - width / 2 for j in range(len(groups))], list(groups), rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+__all__ = ["bars", "curves", "pyplot"]

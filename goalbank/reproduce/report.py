@@ -1,0 +1,81 @@
+"""Run the selected experiments and write the report folder, after each experiment finishes.
+
+    report.md      every table, with paired 95% CIs and episode counts, and each claim's verdict
+    results.json   every number (per-episode results stay in cells/)
+    config.json    the exact budget, the goalbank version and the command
+    <name>.png     one figure per experiment
+    cells/         the finished runs: a rerun reads them back and redoes nothing
+"""
+
+from __future__ import annotations
+
+import platform
+import sys
+import time
+from collections.abc import Callable
+from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+from goalbank.fileio import atomic_write_bytes, read_json, write_json
+from goalbank.reproduce.cells import CellStore
+from goalbank.reproduce.config import ReproduceConfig
+from goalbank.reproduce.experiment import Experiment
+from goalbank.reproduce.registry import EXPERIMENTS
+from goalbank.reproduce.runs import Runner
+
+
+def header(cfg: ReproduceConfig, seconds: dict[str, float]) -> list[str]:
+    c = cfg
+    return [
+        "# goalbank reproduce: the paper's experiments on the embedded default (BabyAI)", "",
+        f"{'A --quick smoke run: the numbers mean nothing. ' if c.quick else ''}Every method gets the same "
+        f"protocol: {c.iterations} iteration(s) of {c.rollouts} rollouts (more blocks until {c.min_winners} winners, "
+        f"at most {c.max_iteration_rollouts}), {c.epochs} epochs, checkpoint selection on {c.val_episodes} "
+        f"validation seeds, hyperparameters chosen on {c.sweep_episodes} further validation seeds, and "
+        f"{c.eval_episodes} paired evaluation seeds per split for every reported number (± is the 95% CI "
+        f"half-width; differences are paired, with 95% CIs). Tuning seeds: {', '.join(map(str, c.seeds))}.", "",
+        "Wall time per experiment (cells read back from an earlier run cost nothing): "
+        + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".", "",
+    ]  # fmt: skip
+
+
+def write_report(out: Path, cfg: ReproduceConfig, results: dict[str, Any], experiments: dict[str, Experiment],
+                 seconds: dict[str, float]) -> None:
+    lines = header(cfg, seconds)
+    verdicts = [v for r in results.values() for v in r.get("verdicts", [])]
+    if verdicts:
+        lines += ["## The paper's claims", ""] + [f"- **{v['label']}**: {v['claim']} ({v['wins']} better, "
+                                                  f"{v['ties']} within noise, {v['losses']} worse)" for v in verdicts] + [""]  # fmt: skip
+    for name, result in results.items():
+        exp = experiments[name]
+        lines += [f"## {exp.title} (`{name}`)", "", f"Claim: {exp.claim}.", "", *exp.render(result), ""]
+        if (out / f"{name}.png").exists():
+            lines += [f"![{name}]({name}.png)", ""]
+    atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
+
+
+def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], command: str,
+              progress: Any = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run `experiments` into `out`; finished cells are reused, so an interrupted run resumes."""
+    out.mkdir(parents=True, exist_ok=True)
+    cells = CellStore(out / "cells", cfg.to_dict())
+    runner = Runner(cfg, progress, log)
+    results: dict[str, Any] = read_json(out / "results.json").get("experiments", {}) if (out / "results.json").exists() else {}
+    seconds: dict[str, float] = {}
+    write_json(out / "config.json", {"config": cfg.to_dict(), "goalbank": version("goalbank"), "command": command,
+                                     "python": sys.version.split()[0], "machine": platform.platform()})  # fmt: skip
+    for exp in experiments:
+        log(f"[bold]{exp.name}[/]: {exp.title}")
+        t0 = time.perf_counter()
+        results[exp.name] = exp.run(runner, cells)
+        seconds[exp.name] = time.perf_counter() - t0
+        if exp.plot is not None:
+            exp.plot(results[exp.name], out / f"{exp.name}.png")
+        write_json(out / "results.json", {"experiments": results, "seconds": seconds})
+        ordered = {k: results[k] for k in EXPERIMENTS if k in results}  # the paper's order, --only runs kept
+        write_report(out, cfg, ordered, EXPERIMENTS, seconds)
+    return {"results": results, "seconds": seconds, "computed": cells.computed}
+
+
+__all__ = ["reproduce", "write_report"]

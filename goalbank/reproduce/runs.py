@@ -1,0 +1,161 @@
+"""One method on one (task, seed): the runs every experiment is built from.
+
+Every method gets the same protocol (`ReproduceConfig.tune_overrides`): the same seeds, the
+same rollouts per iteration, the same iterations, pairs, checkpoint selection on validation
+seeds and gate (goalbank.stages), and the same held-out evaluation seeds. Goal methods run
+through `goalbank.algorithm.tune`; weight methods (full fine-tuning, LoRA, BitFit, VeRA) through
+`goalbank.baselines.full_finetune.finetune_stage` with their trainable. Each returns per-episode
+results, so paired CIs are computed at report time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from goalbank.algorithm import tune
+from goalbank.bank.store import GoalBank
+from goalbank.baselines.full_finetune import finetune_stage
+from goalbank.baselines.peft_weights import inject, peft_trainable_factory
+from goalbank.config import TuneConfig
+from goalbank.errors import NoPreferenceSignalError
+from goalbank.evaluate import evaluate_goal
+from goalbank.fileio import stable_digest
+from goalbank.protocol import PolicyAdapter
+from goalbank.registry import get_family
+from goalbank.reproduce.cells import CellStore, values_list
+from goalbank.reproduce.config import ReproduceConfig
+from goalbank.tasks import TaskSpec, load_task
+from goalbank.trainables import PolicyWeightsTrainable
+
+WEIGHT_METHODS: tuple[str, ...] = ("full", "lora", "bitfit", "vera")
+
+
+@dataclasses.dataclass
+class Runner:
+    """Shared state of one reproduce run: the budget, a progress display and a log."""
+
+    cfg: ReproduceConfig
+    progress: Any = None
+    log: Any = print
+
+    def spec(self, task: str, prompt: str | None = None) -> TaskSpec:
+        spec = load_task(task)
+        return spec if prompt is None else dataclasses.replace(spec, prompt={"kind": "text", "text": prompt})
+
+    def adapter(self, spec: TaskSpec) -> PolicyAdapter:
+        return get_family(spec.family).build_adapter(spec)  # a fresh policy: weight methods change it
+
+    def tune_config(self, adapter: PolicyAdapter, spec: TaskSpec, seed: int, **over: Any) -> TuneConfig:
+        return TuneConfig.resolve(adapter, spec.tuning, {**self.cfg.tune_overrides(seed), **over})
+
+    def evaluate(self, adapter: PolicyAdapter, spec: TaskSpec, goal: torch.Tensor, label: str) -> dict[str, list[float]]:
+        n = self.cfg.eval_episodes
+        return {s: values_list(evaluate_goal(adapter, spec, goal, s, n, envs=self.cfg.envs, progress=self.progress,
+                                             label=label).values) for s in spec.eval}  # fmt: skip
+
+    def sweep_score(self, adapter: PolicyAdapter, spec: TaskSpec, goal: torch.Tensor) -> float:
+        """The final result on fresh validation seeds: what picks each method's hyperparameters."""
+        c = self.cfg
+        v = evaluate_goal(adapter, spec, goal, "val", c.sweep_episodes, envs=c.envs, offset=c.sweep_offset,
+                          progress=self.progress, label="sweep")  # fmt: skip
+        return float(np.mean(v.values))
+
+    # ------------------------------------------------------------------ goal methods (PGT, BC)
+
+    def goal_cell(self, cells: CellStore, task: str, seed: int, prompt: str | None = None, **over: Any) -> dict[str, Any]:
+        """PGT (or BC on the goal, `loss="bc"`) with the shared protocol, computed once: the
+        cell's key is the resolved tuning config, so equal settings share one run."""
+        spec = self.spec(task, prompt)
+        adapter = self.adapter(spec)
+        cfg = self.tune_config(adapter, spec, seed, **over)
+        key = ("goal", task, seed, cfg.loss, stable_digest([cfg.to_dict(), spec.prompt]))
+        return cells.get(key, lambda: self.goal_run(spec, adapter, cfg))
+
+    def goal_run(self, spec: TaskSpec, adapter: PolicyAdapter, cfg: TuneConfig) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:
+            bank = GoalBank(Path(tmp) / "bank")
+            report = tune(spec, adapter, bank, cfg, progress=self.progress, log=lambda _m: None)
+            versions = [i.version for i in bank.infos(spec.name)]
+            final = bank.get(f"{spec.name}:v{max(versions)}").goal
+        return {
+            "task": spec.name, "seed": cfg.seed, "prompt": spec.prompt["text"], "loss": cfg.loss, "lr": cfg.lr,
+            "beta": cfg.beta, "ipo_tau": cfg.loss_config().tau if cfg.loss == "ipo" else None,
+            "slic_delta": cfg.slic_delta, "rollouts": cfg.rollouts,
+            "stages": {"prompt": {s: values_list(r.values) for s, r in report.baseline.items()},
+                       **{f"iter{i + 1}": {s: values_list(r.values) for s, r in ev.items()}
+                          for i, ev in enumerate(report.evals)}},
+            "outcomes": [it.get("outcome") for it in report.iterations],
+            "n_rollouts": [it.get("n_rollouts") for it in report.iterations],
+            "trainable_parameters": int(final.numel()),
+            "sweep_score": self.sweep_score(adapter, spec, final),
+            "seconds": round(time.perf_counter() - t0, 1), "stopped": report.stopped,
+        }  # fmt: skip
+
+    def canonical_cell(self, cells: CellStore, task: str) -> dict[str, list[float]]:
+        """The canonical phrase on the eval seeds: the yardstick, never a start point."""
+        spec = self.spec(task)
+        if not spec.canonical_prompt:
+            return {}
+        def compute() -> dict[str, Any]:
+            adapter = self.adapter(spec)
+            goal = adapter.initial_goal({"kind": "text", "text": spec.canonical_prompt})
+            return {"text": spec.canonical_prompt, "values": self.evaluate(adapter, spec, goal, "canonical")}
+        return cells.get(("canonical", task, self.cfg.eval_episodes), compute)["values"]
+
+    # ------------------------------------------------------------------ weight methods
+
+    def weights_cell(self, cells: CellStore, task: str, seed: int, method: str, lr: float, **over: Any) -> dict[str, Any]:
+        key = ("weights", task, seed, method, lr, stable_digest(sorted(over.items())))
+        return cells.get(key, lambda: self.weights_run(task, seed, method, lr, **over))
+
+    def weights_run(self, task: str, seed: int, method: str, lr: float, rank: int = 8, **over: Any) -> dict[str, Any]:
+        """Full fine-tuning or a PEFT method, with the goal fixed at the prompt's, same protocol."""
+        spec = self.spec(task)
+        adapter = self.adapter(spec)
+        cfg = self.tune_config(adapter, spec, seed, **over)
+        goal = adapter.initial_goal(spec.prompt).detach()
+        t0 = time.perf_counter()
+        factory = PolicyWeightsTrainable
+        trainable_count = sum(p.numel() for m in adapter.modules() for p in m.parameters())
+        if method != "full":
+            params = inject(adapter, method, rank)
+            factory, trainable_count = peft_trainable_factory(params), sum(p.numel() for p in params)
+        stages = {"prompt": self.evaluate(adapter, spec, goal, "prompt")}
+        used, outcomes = 0, []
+        for it in range(1, cfg.iterations + 1):
+            try:
+                info = finetune_stage(adapter, spec, goal, cfg, lr, it, self.progress, seed_offset=used,
+                                      trainable_factory=factory)  # fmt: skip
+            except NoPreferenceSignalError as e:
+                outcomes.append(f"stopped: {e.message}")
+                break
+            used += info["n_rollouts"]
+            outcomes.append(info["outcome"])
+            stages[f"iter{it}"] = self.evaluate(adapter, spec, goal, f"{method} iter {it}")
+        return {
+            "task": task, "seed": seed, "method": method, "lr": lr, "trainable_parameters": trainable_count,
+            "stages": stages, "outcomes": outcomes, "sweep_score": self.sweep_score(adapter, spec, goal),
+            "seconds": round(time.perf_counter() - t0, 1),
+        }  # fmt: skip
+
+
+def final_stage(run: dict[str, Any]) -> dict[str, list[float]]:
+    """The last evaluated stage of a run (the prompt's when no iteration ran)."""
+    keys = [k for k in run["stages"] if k.startswith("iter")]
+    return run["stages"][max(keys, key=lambda k: int(k[4:]))] if keys else run["stages"]["prompt"]
+
+
+def best_of_sweep(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The sweep's choice: the highest score on the sweep seeds (never the eval seeds)."""
+    return max(runs, key=lambda r: r["sweep_score"])
+
+
+__all__ = ["WEIGHT_METHODS", "Runner", "best_of_sweep", "final_stage"]

@@ -1,0 +1,124 @@
+"""`goalbank reproduce`: the --quick pipeline end to end (CI's check), resuming, bad input, and
+the pieces its baselines rest on (PEFT injection, verdicts)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from goalbank.reproduce.tables import verdict
+
+
+def reproduce_cli(*args: str, timeout: int = 2400) -> subprocess.CompletedProcess:
+    env = dict(os.environ, COLUMNS="200", NO_COLOR="1")
+    return subprocess.run([sys.executable, "-m", "goalbank.cli.app", "reproduce", *args], capture_output=True,
+                          text=True, env=env, timeout=timeout)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_reproduce_quick_writes_the_whole_report_and_a_rerun_redoes_nothing(tmp_path: Path) -> None:
+    from goalbank.reproduce.registry import EXPERIMENTS
+
+    out = tmp_path / "report"
+    first = reproduce_cli("--quick", "--out", str(out))
+    assert first.returncode == 0, first.stderr[-3000:]
+    report = (out / "report.md").read_text()
+    results = json.loads((out / "results.json").read_text())["experiments"]
+    config = json.loads((out / "config.json").read_text())
+    assert list(results) == list(EXPERIMENTS)  # every experiment, in the paper's order
+    for name, exp in EXPERIMENTS.items():
+        assert f"(`{name}`)" in report and (out / f"{name}.png").stat().st_size > 1000
+        assert exp.render(results[name]), name  # a table with rows
+    assert config["config"]["quick"] is True and config["goalbank"] and "reproduce --quick" in config["command"]
+    labels = {v["label"] for r in results.values() for v in r["verdicts"]}
+    assert labels <= {"reproduced", "not reproduced", "mixed"} and labels
+    assert "95% CI" in report and "## The paper's claims" in report
+    again = reproduce_cli("--quick", "--out", str(out))
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "(0 runs computed" in again.stdout
+    assert json.loads((out / "results.json").read_text())["experiments"] == results
+
+
+def test_an_unknown_experiment_is_a_clear_error_and_writes_nothing(tmp_path: Path) -> None:
+    r = reproduce_cli("--only", "gain_tabel", "--out", str(tmp_path / "r"), timeout=120)
+    assert r.returncode != 0 and "unknown experiment 'gain_tabel'" in r.stderr and "gain_table" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "r").exists()
+
+
+def test_the_cli_lists_the_registry_s_experiments() -> None:
+    from goalbank.cli.reproduce_commands import EXPERIMENT_NAMES
+
+    from goalbank.reproduce.registry import EXPERIMENTS
+
+    assert tuple(EXPERIMENTS) == EXPERIMENT_NAMES
+
+
+def test_cells_are_reused_by_key_and_never_across_protocols(tmp_path: Path) -> None:
+    from goalbank.reproduce.cells import CellStore
+
+    calls = []
+    a = CellStore(tmp_path, {"eval_episodes": 10})
+    assert a.get(("x", 1), lambda: calls.append(1) or {"v": [1.0]}) == {"v": [1.0]}
+    assert a.get(("x", 1), lambda: calls.append(2) or {"v": [2.0]}) == {"v": [1.0]} and calls == [1]
+    b = CellStore(tmp_path, {"eval_episodes": 20})  # another budget never reads the first one's cells
+    assert b.get(("x", 1), lambda: calls.append(3) or {"v": [3.0]}) == {"v": [3.0]} and calls == [1, 3]
+
+
+@pytest.mark.parametrize(
+    ("diffs", "kind", "label"),
+    [
+        ([(0.1, 0.05, 0.15)] * 3, "beats", "reproduced"),
+        ([(0.1, 0.05, 0.15), (0.0, -0.05, 0.05)], "beats", "reproduced"),
+        ([(0.1, 0.05, 0.15), (-0.1, -0.15, -0.05)], "beats", "mixed"),
+        ([(0.0, -0.05, 0.05)] * 2, "beats", "not reproduced"),
+        ([(0.0, -0.05, 0.05), (0.0, -0.05, 0.05), (-0.1, -0.15, -0.05)], "matches", "mixed"),
+        ([(-0.1, -0.15, -0.05)] * 2, "matches", "not reproduced"),
+    ],
+)
+def test_verdicts_follow_the_cis(diffs, kind, label) -> None:
+    v = verdict("claim", [{"mean": m, "lo": lo, "hi": hi} for m, lo, hi in diffs], kind=kind)
+    assert v.label == label
+
+
+@pytest.mark.parametrize("method", ["lora", "bitfit", "vera"])
+def test_peft_baselines_start_as_the_frozen_policy_and_train_only_their_parameters(method: str) -> None:
+    from goalbank.baselines.peft_weights import inject
+    from goalbank.registry import get_family
+    from goalbank.tasks import load_task
+
+    spec = load_task("pickup_blue_box")
+    adapter = get_family("babyai").build_adapter(spec)
+    policy = adapter.modules()[0]
+    obs = {k: torch.as_tensor(v) for k, v in _observations(spec, adapter).items()}
+    goal = adapter.initial_goal(spec.prompt)
+    before = _logits(adapter, obs, goal)
+    base = {n: p.detach().clone() for n, p in policy.named_parameters()}
+    params = inject(adapter, method)
+    assert torch.allclose(_logits(adapter, obs, goal), before, atol=1e-6)  # identity at the start
+    total = sum(p.numel() for p in policy.parameters())
+    assert 0 < sum(p.numel() for p in params) < total / 10
+    opt = torch.optim.SGD(params, lr=1.0)
+    _logits(adapter, obs, goal).pow(2).mean().backward()
+    opt.step()
+    assert not torch.allclose(_logits(adapter, obs, goal), before, atol=1e-6)
+    chosen = {id(p) for p in params}
+    for name, p in policy.named_parameters():
+        if id(p) not in chosen and name.replace(".base_layer", "") in base:
+            assert torch.equal(p, base[name.replace(".base_layer", "")]), name  # the frozen weights never move
+
+
+def _observations(spec, adapter):
+    g = torch.Generator().manual_seed(0)
+    image = torch.stack([torch.randint(0, hi, (4, 7, 7), generator=g) for hi in (11, 6, 3)], dim=-1)
+    return {"image": image.numpy().astype("uint8"), "direction": torch.randint(0, 4, (4,), generator=g).numpy()}
+
+
+def _logits(adapter, obs, goal):
+    logits, _ = adapter.policy.step(obs["image"], obs["direction"], adapter.initial_state(4), goal)
+    return logits
