@@ -181,6 +181,9 @@ def optimize(
             slic_ref = cur if loss_cfg.name == "slic" else None
             loss, metrics = preference_loss(loss_cfg, *logps.gather(cur, train), *logps.gather(logps.ref, train),
                                             ref_traj_logps=slic_ref)
+            if (extra := trainable.penalty()) is not None:  # EWC / KD / replay terms of a continual baseline
+                loss = loss + extra
+                metrics = {**metrics, "penalty": float(extra.detach()), "loss": float(loss.detach())}
             with torch.no_grad():
                 row = {"epoch": float(epoch), **metrics, **epoch_metrics(cfg, logps, cur.detach(), train, held)}
                 row.update(trainable.describe())

@@ -35,6 +35,7 @@ class Trainable(Protocol):
     def reference_logps(self, lp: TrajectoryLogProbs) -> torch.Tensor: ...
     def check_gradients(self) -> None: ...
     def after_step(self) -> None: ...
+    def penalty(self) -> torch.Tensor | None: ...  # a regulariser added to the loss (continual baselines)
     def snapshot(self) -> Any: ...
     def reference(self) -> Any: ...
     def resume_from(self, snapshot: Any) -> None: ...
@@ -104,6 +105,9 @@ class GoalTrainable:
 
     def check_gradients(self) -> None:
         assert_goal_only(self.frozen, self.goal)
+
+    def penalty(self) -> torch.Tensor | None:
+        return None
 
     def after_step(self) -> None:
         """Optional projection onto the goal manifold, then the optional trust region."""
@@ -179,6 +183,9 @@ class PolicyWeightsTrainable:
             raise GoalbankError("no policy weight received a gradient", hint="check the adapter's log_probs")
 
     def after_step(self) -> None:
+        return None
+
+    def penalty(self) -> torch.Tensor | None:
         return None
 
     def snapshot(self) -> list[torch.Tensor]:

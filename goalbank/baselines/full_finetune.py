@@ -59,6 +59,7 @@ def finetune_stage(
         raise
     trainable.finish(verdict.candidate)
     return {
+        "data": (collected.trajectories, pairs),  # for a continual baseline's memory; not a summary
         "pairs": len(pairs),
         "n_rollouts": len(collected.trajectories),
         "n_success": int(sum(t.success for t in collected.trajectories)),
@@ -89,7 +90,7 @@ def run_finetune_sequence(
             except NoPreferenceSignalError as e:
                 notes.append(f"{spec.name} iter {it}: stopped ({e.message})")
                 break
-            notes.append(f"{spec.name} iter {it}: {info}")
+            notes.append(f"{spec.name} iter {it}: {({k: v for k, v in info.items() if k != 'data'})}")
             used += info["n_rollouts"]
         rows.append(evaluate_all_tasks(adapter, specs, goals, cfg, split, episodes, progress, "(fine-tuned)"))
     return CLMatrix(

@@ -52,6 +52,8 @@ class ReproduceConfig:
     sample_rollouts: tuple[int, ...] = (50, 100, 200, 300)
     robustness: dict[str, tuple[str, ...]] = field(default_factory=lambda: dict(ROBUSTNESS_PROMPTS))
     continual_tasks: tuple[str, ...] = ("pickup_blue_box", "pickup_red_ball", "pickup_purple_ball")
+    continual_iterations: int = 1  # per task stage, for every method (a sequence costs tasks x this)
+    cl_strengths: tuple[float, ...] = (0.1, 1.0, 10.0)  # λ of EWC, ER and KD, swept at NCL's chosen lr
     multitask_tasks: tuple[str, ...] = GAIN_TASKS[:6]
     quick: bool = False
 
@@ -84,7 +86,7 @@ def quick_config() -> ReproduceConfig:
         sweep_episodes=30, envs=16, goal_lrs=(3e-3,), weight_lrs=(1e-4,), peft_lrs=(1e-3,), betas=(0.6,),
         ipo_taus=(0.3,), slic_deltas=(1.0,), sample_rollouts=(30, 60),
         robustness={"pickup_blue_box": ("collect the blue cube", "grab the azure crate")},
-        continual_tasks=("pickup_blue_box", "pickup_red_ball"), multitask_tasks=("pickup_blue_box", "pickup_red_ball"),
+        continual_tasks=("pickup_blue_box", "pickup_red_ball"), cl_strengths=(1.0,), multitask_tasks=("pickup_blue_box", "pickup_red_ball"),
         quick=True,
     )  # fmt: skip
 

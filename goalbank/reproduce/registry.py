@@ -5,6 +5,7 @@ from __future__ import annotations
 from goalbank.errors import GoalbankError
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.experiments import (
+    continual,
     dpo_vs_bc,
     finetune_ood,
     gain_table,
@@ -16,7 +17,7 @@ from goalbank.reproduce.experiments import (
 
 EXPERIMENTS: dict[str, Experiment] = {
     m.EXPERIMENT.name: m.EXPERIMENT
-    for m in (gain_table, dpo_vs_bc, loss_ablation, finetune_ood, peft_baselines, prompt_robustness,
+    for m in (gain_table, dpo_vs_bc, loss_ablation, finetune_ood, continual, peft_baselines, prompt_robustness,
               sample_efficiency)
 }  # fmt: skip
 
