@@ -38,6 +38,7 @@ class ReproduceConfig:
     min_winners: int = 40
     max_iteration_rollouts: int = 3000
     epochs: int = 50
+    max_epochs: int = 100  # more blocks of `epochs` while validation prefers the last checkpoint
     eval_episodes: int = 1000  # paired held-out seeds per split for every reported number
     val_episodes: int = 300  # checkpoint selection (validation seeds from the training range)
     sweep_episodes: int = 500  # fresh validation seeds that pick each method's hyperparameters
@@ -62,7 +63,7 @@ class ReproduceConfig:
         return {
             "seed": seed, "stop_rule": "fixed", "iterations": self.iterations, "rollouts": self.rollouts,
             "min_winners": self.min_winners, "max_iteration_rollouts": self.max_iteration_rollouts,
-            "epochs": self.epochs, "eval_episodes": self.eval_episodes,
+            "epochs": self.epochs, "max_epochs": self.max_epochs, "eval_episodes": self.eval_episodes,
             "intermediate_eval_episodes": self.eval_episodes, "val_episodes": self.val_episodes,
             # no fresh-seed stop test: the weight baselines have none, so PGT gets selection and gate only
             "start_from": "prompt", "preflight_episodes": 0, "stop_episodes": 0, "envs": self.envs, "checkpoint_select": "validation",
@@ -82,7 +83,7 @@ def quick_config() -> ReproduceConfig:
     return replace(
         ReproduceConfig(),
         tasks=("pickup_blue_box",), no_room_tasks=("goto_grey_key",), seeds=(0,), iterations=1,
-        rollouts=60, min_winners=0, max_iteration_rollouts=60, epochs=5, eval_episodes=40, val_episodes=30,
+        rollouts=60, min_winners=0, max_iteration_rollouts=60, epochs=5, max_epochs=10, eval_episodes=40, val_episodes=30,
         sweep_episodes=30, envs=16, goal_lrs=(3e-3,), weight_lrs=(1e-4,), peft_lrs=(1e-3,), betas=(0.6,),
         ipo_taus=(0.3,), slic_deltas=(1.0,), sample_rollouts=(30, 60),
         robustness={"pickup_blue_box": ("collect the blue cube", "grab the azure crate")},
