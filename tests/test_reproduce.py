@@ -122,3 +122,29 @@ def _observations(spec, adapter):
 def _logits(adapter, obs, goal):
     logits, _ = adapter.policy.step(obs["image"], obs["direction"], adapter.initial_state(4), goal)
     return logits
+
+
+def test_weight_baselines_train_on_pgt_s_first_iteration_data(tmp_path: Path) -> None:
+    """Equal data where the design allows: from the same policy and prompt goal, the fine-tuning
+    baseline's first iteration collects PGT's episodes and draws PGT's pairs."""
+    from goalbank.adapters.toy.adapter import ToyAdapter
+
+    from goalbank.algorithm import tune
+    from goalbank.bank.store import GoalBank
+    from goalbank.baselines.full_finetune import finetune_stage
+    from goalbank.config import TuneConfig
+    from goalbank.fileio import read_json
+    from goalbank.tasks import load_task
+
+    spec = load_task("toy_right")
+    over = {"rollouts": 60, "pairs": 20, "epochs": 3, "eval_episodes": 20, "val_episodes": 20, "stop_episodes": 0,
+            "preflight_episodes": 0, "start_from": "prompt", "envs": 8, "stop_rule": "fixed", "iterations": 1}
+    cfg = TuneConfig.resolve(ToyAdapter(), overrides=over)
+    report = tune(spec, ToyAdapter(), GoalBank(tmp_path / "bank"), cfg, run_dir=tmp_path / "run", log=lambda m: None)
+    pgt_pairs = read_json(tmp_path / "run" / "iter-1" / "pairs.json")
+    adapter = ToyAdapter()
+    info = finetune_stage(adapter, spec, adapter.initial_goal(spec.prompt), cfg, 1e-3, 1)
+    trajs, pairs = info["data"]
+    assert [t.id for t in trajs] == pgt_pairs["ids"]
+    assert list(pairs.chosen) == pgt_pairs["chosen"] and list(pairs.rejected) == pgt_pairs["rejected"]
+    assert info["n_success"] == report.iterations[0]["n_success"]

@@ -46,7 +46,9 @@ def finetune_stage(
     """One iteration on one task: collect with the current policy, pair, train its weights (all
     of them, or those `trainable_factory` picks), keep the selected checkpoint (in place)."""
     ctx = TuningContext(spec, adapter, replace(cfg, lr=lr), progress, lambda _msg: None)
-    salt = f"ft-{cfg.seed}-{iteration}"
+    # PGT's salt (algorithm.run_iteration): from the same policy and goal, iteration 1 collects
+    # exactly PGT's episodes, and pair_stage's seed draws the same pairs: equal data where it can be
+    salt = f"train-{cfg.seed}-{iteration}"
     offset = (iteration - 1) * cfg.rollouts if seed_offset is None else seed_offset
     collected = collect_iteration(ctx, goal, offset, label="prompt", salt=salt)
     pairs = pair_stage(RankedPairs(cfg.pair_mode, cfg.pairs), collected, seed=cfg.seed * 1000 + iteration)
