@@ -12,7 +12,7 @@ from goalbank.cli.common import console, err_console
 DEFAULT_OUT = Path("reproduce-report")
 #: the registry's names, listed here so `--help` imports no torch (a test checks they match)
 EXPERIMENT_NAMES = (
-    "gain_table", "dpo_vs_bc", "loss_ablation", "finetune_ood", "continual", "peft_baselines", "prompt_robustness",
+    "gain_table", "dpo_vs_bc", "loss_ablation", "finetune_ood", "multitask", "continual", "peft_baselines", "prompt_robustness",
     "sample_efficiency",
 )  # fmt: skip
 
@@ -25,7 +25,7 @@ def reproduce(
                                         "not the numbers.")] = False,
 ) -> None:
     """Reproduce the paper's experiments on BabyAI: gain table, DPO vs BC, loss ablation, full
-    fine-tuning out of distribution, continual learning (NCL, EWC, ER,
+    fine-tuning out of distribution, multi-task learning and an ensemble, continual learning (NCL, EWC, ER,
     KD), LoRA/BitFit/VeRA, initial-prompt robustness, sample
     efficiency. Every method gets the same data, checkpoint selection and hyperparameter sweep.
     Finished runs are kept under OUT/cells, so rerunning after an interruption redoes nothing."""

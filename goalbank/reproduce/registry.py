@@ -10,6 +10,7 @@ from goalbank.reproduce.experiments import (
     finetune_ood,
     gain_table,
     loss_ablation,
+    multitask,
     peft_baselines,
     prompt_robustness,
     sample_efficiency,
@@ -17,7 +18,7 @@ from goalbank.reproduce.experiments import (
 
 EXPERIMENTS: dict[str, Experiment] = {
     m.EXPERIMENT.name: m.EXPERIMENT
-    for m in (gain_table, dpo_vs_bc, loss_ablation, finetune_ood, continual, peft_baselines, prompt_robustness,
+    for m in (gain_table, dpo_vs_bc, loss_ablation, finetune_ood, multitask, continual, peft_baselines, prompt_robustness,
               sample_efficiency)
 }  # fmt: skip
 

@@ -1,0 +1,90 @@
+"""5. Multi-task learning and an ensemble (the paper's MTL table), on 6 tasks.
+
+* Pretrained: the frozen policy with each task's prompt;
+* Ensemble: one fully fine-tuned policy per task, each used for its own task (single-task
+  experts, the same runs as experiment 4 where the tasks overlap);
+* MTL: one policy fully fine-tuned on every task's data at once (goalbank.baselines.multitask);
+* PGT: one goal per task on the frozen policy.
+
+Every method with the shared protocol and its learning rate from its grid (MTL's by the mean
+validation success over the tasks). The paper's claim is closeness, so the verdict asks that
+PGT is never significantly below either.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from goalbank.baselines.multitask import multitask_iteration
+from goalbank.errors import NoPreferenceSignalError
+from goalbank.fileio import stable_digest
+from goalbank.reproduce.cells import CellStore
+from goalbank.reproduce.experiment import Experiment
+from goalbank.reproduce.experiments.weights_baselines import method_choice, pgt_choice
+from goalbank.reproduce.plots import bars
+from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage
+from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
+
+
+def mtl_run(runner: Runner, seed: int, lr: float) -> dict[str, Any]:
+    specs = [runner.spec(t) for t in runner.cfg.multitask_tasks]
+    adapter = runner.adapter(specs[0])
+    goals = {s.name: adapter.initial_goal(s.prompt).detach() for s in specs}
+    cfgs = {s.name: runner.tune_config(adapter, s, seed) for s in specs}
+    offsets = {s.name: 0 for s in specs}
+    t0, outcomes = time.perf_counter(), []
+    for it in range(1, runner.cfg.iterations + 1):
+        try:
+            outcomes.append(multitask_iteration(adapter, specs, goals, cfgs, lr, it, offsets, runner.progress)["outcome"])
+        except NoPreferenceSignalError as e:
+            outcomes.append(f"stopped: {e.message}")
+            break
+    final = {s.name: runner.evaluate(adapter, s, goals[s.name], f"MTL {s.name}") for s in specs}
+    sweep = sum(runner.sweep_score(adapter, s, goals[s.name]) for s in specs) / len(specs)
+    return {"lr": lr, "final": final, "outcomes": outcomes, "sweep_score": sweep, "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def mtl_cell(runner: Runner, cells: CellStore, seed: int, lr: float) -> dict[str, Any]:
+    key = ("mtl", seed, lr, stable_digest(list(runner.cfg.multitask_tasks)))
+    return cells.get(key, lambda: mtl_run(runner, seed, lr))
+
+
+def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
+    c = runner.cfg
+    rows, against = [], []
+    for seed in c.seeds:
+        mtl = best_of_sweep([mtl_cell(runner, cells, seed, lr) for lr in c.weight_lrs])
+        for task in c.multitask_tasks:
+            pgt = pgt_choice(runner, cells, task, seed)
+            ens = method_choice(runner, cells, task, seed, "full", c.weight_lrs)
+            final = final_stage(pgt)
+            rows.append({"task": task, "seed": seed, "pretrained": pgt["stages"]["prompt"], "ensemble": ens["final"],
+                         "ensemble_lr": ens["lr"], "mtl": mtl["final"][task], "mtl_lr": mtl["lr"], "pgt": final,
+                         "pgt_lr": pgt["lr"]})  # fmt: skip
+            against += [diff(final[s], mtl["final"][task][s]) for s in final]
+            against += [diff(final[s], ens["final"][s]) for s in final]
+    return {"rows": rows, "verdicts": [verdict("PGT is close to multi-task learning and an ensemble of single-task "
+                                               "fine-tunes (never significantly worse)", against, kind="matches").to_dict()]}  # fmt: skip
+
+
+def render(result: dict[str, Any]) -> list[str]:
+    body = [[r["task"], r["seed"], s, score(r["pretrained"][s]), f"{score(r['ensemble'][s])} (lr {r['ensemble_lr']:g})",
+             f"{score(r['mtl'][s])} (lr {r['mtl_lr']:g})", score(r["pgt"][s]), diff_text(diff(r["pgt"][s], r["mtl"][s])),
+             diff_text(diff(r["pgt"][s], r["ensemble"][s]))]
+            for r in result["rows"] for s in r["pgt"]]  # fmt: skip
+    return table(["task", "seed", "split", "pretrained", "ensemble", "MTL", "PGT", "PGT − MTL", "PGT − ensemble"], body)
+
+
+def plot(result: dict[str, Any], path: Path) -> Path | None:
+    groups = {f"{r['task']} s{r['seed']} {s}": {"pretrained": r["pretrained"][s], "ensemble": r["ensemble"][s],
+                                                 "MTL": r["mtl"][s], "PGT": r["pgt"][s]}
+              for r in result["rows"] for s in r["pgt"]}  # fmt: skip
+    return bars(groups, path)
+
+
+EXPERIMENT = Experiment(
+    name="multitask", title="Multi-task learning and an ensemble",
+    claim="PGT is close to multi-task learning and an ensemble", run=run, render=render, plot=plot,
+)  # fmt: skip
