@@ -31,7 +31,9 @@ def test_reproduce_quick_writes_the_whole_report_and_a_rerun_redoes_nothing(tmp_
     report = (out / "report.md").read_text()
     results = json.loads((out / "results.json").read_text())["experiments"]
     config = json.loads((out / "config.json").read_text())
-    assert list(results) == list(EXPERIMENTS)  # every experiment, in the paper's order
+    assert set(results) == set(EXPERIMENTS)  # every experiment...
+    places = [report.index(f"(`{name}`)") for name in EXPERIMENTS]
+    assert places == sorted(places)  # ...in the paper's order in the report
     for name, exp in EXPERIMENTS.items():
         assert f"(`{name}`)" in report and (out / f"{name}.png").stat().st_size > 1000
         assert exp.render(results[name]), name  # a table with rows
