@@ -150,3 +150,18 @@ def test_weight_baselines_train_on_pgt_s_first_iteration_data(tmp_path: Path) ->
     assert [t.id for t in trajs] == pgt_pairs["ids"]
     assert list(pairs.chosen) == pgt_pairs["chosen"] and list(pairs.rejected) == pgt_pairs["rejected"]
     assert info["n_success"] == report.iterations[0]["n_success"]
+
+
+def test_a_report_never_mixes_in_results_of_another_budget(tmp_path: Path) -> None:
+    from goalbank.reproduce.cells import CellStore
+    from goalbank.reproduce.config import quick_config
+    from goalbank.reproduce.experiment import Experiment
+    from goalbank.reproduce.report import reproduce
+    from goalbank.reproduce.runs import CELL_SCHEMA
+
+    (tmp_path / "results.json").write_text(json.dumps({"protocol": "another-budget", "experiments": {"gain_table": {}}}))
+    fake = Experiment("gain_table", "t", "c", run=lambda runner, cells: {"rows": [], "verdicts": []}, render=lambda r: ["x"])
+    done = reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)
+    stored = json.loads((tmp_path / "results.json").read_text())
+    assert stored["protocol"] == CellStore(tmp_path, {"config": quick_config().to_dict(), "schema": CELL_SCHEMA}).protocol
+    assert done["results"] == {"gain_table": {"rows": [], "verdicts": []}}

@@ -8,9 +8,10 @@ preference loss (`Trainable.penalty`); everything else is `finetune_stage`'s sha
   Fisher of task k's trajectory log-likelihood at the weights θ*_k it ended with;
 * ER: λ × the same preference loss on the stored pairs of earlier tasks (with their goals),
   against the policy at the start of the current stage;
-* KD: λ × the mean squared difference between the per-step log-probs of the earlier tasks'
-  recorded actions under the current policy and under the policy at the start of the stage
-  (the teacher): a sampled distillation on the actions the old task's policy took.
+* KD: λ × the mean over the earlier tasks' stored episodes of the squared difference between the
+  episode's length-normalised log-prob of its recorded actions under the current policy and
+  under the policy at the start of the stage (the teacher): a sampled distillation on the
+  actions the old task's policy took, at episode level (per-step changes can cancel inside it).
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ class RegularizedWeightsTrainable(PolicyWeightsTrainable):
         self.old: list[tuple[TaskMemory, TrajectoryLogProbs, torch.Tensor]] = []
         if method in ("er", "kd"):
             for m in memory:  # the teacher's (reference policy's) log-probs, once per stage
-                lp = TrajectoryLogProbs(adapter, m.trajectories, cfg.logp_batch, normalize=method == "kd", use_cache=False)
+                normalize = True if method == "kd" else cfg.loss_config().length_normalize  # ER: the task loss's own
+                lp = TrajectoryLogProbs(adapter, m.trajectories, cfg.logp_batch, normalize=normalize, use_cache=False)
                 with torch.no_grad():
                     self.old.append((m, lp, lp(m.goal, adapter=self.reference_adapter)))
 
@@ -92,7 +94,12 @@ def remember(adapter: PolicyAdapter, goal: torch.Tensor, trajectories: list[Traj
     """What `method` keeps of a task just learned (None for NCL, which keeps nothing)."""
     if method == "ncl":
         return None
-    used = sorted(set(pairs.chosen) | set(pairs.rejected))[:keep]
+    used: list[int] = []  # whole pairs, in the order drawn, until `keep` episodes are stored
+    for c, r in zip(pairs.chosen, pairs.rejected, strict=True):
+        new = [t for t in dict.fromkeys((c, r)) if t not in used]
+        if len(used) + len(new) > keep:
+            break
+        used += new
     index = {t: i for i, t in enumerate(used)}
     kept = [trajectories[i] for i in used]
     both = [(c, r) for c, r in zip(pairs.chosen, pairs.rejected, strict=True) if c in index and r in index]

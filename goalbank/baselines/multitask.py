@@ -4,7 +4,8 @@ task's preference data at once, each task with its own prompt goal.
 Each iteration collects every task's rollouts with the current policy (the shared protocol,
 PGT's salt), pairs them per task, and minimises the sum of the per-task losses: the first task's
 through the optimiser's own pairs, the others' as the trainable's penalty (the same machinery
-ER uses, with every pair and weight T - 1, so the loss is Σ_k L_k). Checkpoints are selected and
+ER uses, with every pair and weight T - 1, so the loss is Σ_k L_k; the first task holds out
+its usual share of pairs for the held-out loss, the others train on all of theirs). Checkpoints are selected and
 gated on the validation seeds of every task together (`MultiTaskValidationScores`).
 """
 
@@ -17,8 +18,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from goalbank.baselines.continual_regularizers import RegularizedWeightsTrainable, TaskMemory
+from goalbank.baselines.continual_regularizers import RegularizedWeightsTrainable, remember
 from goalbank.config import TuneConfig
+from goalbank.errors import NoPreferenceSignalError
 from goalbank.evaluate import evaluate_goal
 from goalbank.protocol import PolicyAdapter
 from goalbank.stages import (
@@ -56,18 +58,26 @@ class MultiTaskValidationScores(ValidationScores):
 def multitask_iteration(adapter: PolicyAdapter, specs: Sequence[TaskSpec], goals: dict[str, torch.Tensor],
                         cfgs: dict[str, TuneConfig], lr: float, iteration: int, offsets: dict[str, int],
                         progress: Any = None) -> dict[str, Any]:
-    """One joint iteration over every task (the policy is modified in place)."""
-    data = {}
+    """One joint iteration over every task (the policy is modified in place). A task whose
+    rollouts give no preference signal this iteration sits it out; the others still train."""
+    data, skipped = {}, {}
     for s in specs:
         ctx = TuningContext(s, adapter, replace(cfgs[s.name], lr=lr), progress, lambda _m: None)
         c = ctx.cfg
         collected = collect_iteration(ctx, goals[s.name], offsets[s.name], label="prompt", salt=f"train-{c.seed}-{iteration}")
-        data[s.name] = (ctx, collected, pair_stage(RankedPairs(c.pair_mode, c.pairs), collected, seed=c.seed * 1000 + iteration))
         offsets[s.name] += len(collected.trajectories)
-    first, *others = specs
-    ctx, collected, pairs = data[first.name]
-    memory = [TaskMemory(goals[s.name], data[s.name][1].trajectories, data[s.name][2]) for s in others]
-    trainable = RegularizedWeightsTrainable(adapter, goals[first.name], "er", float(len(others)), memory, ctx.cfg)
+        try:
+            data[s.name] = (ctx, collected, pair_stage(RankedPairs(c.pair_mode, c.pairs), collected, seed=c.seed * 1000 + iteration))
+        except NoPreferenceSignalError as e:
+            skipped[s.name] = e.message
+    if not data:
+        raise NoPreferenceSignalError(f"no task gave a preference signal in iteration {iteration}")
+    first, *others = data
+    ctx, collected, pairs = data[first]
+    # the other tasks' paired episodes only (every pair), each with its own goal
+    memory = [remember(adapter, goals[t], data[t][1].trajectories, data[t][2], "er", ctx.cfg, keep=10**9) for t in others]
+    trainable = RegularizedWeightsTrainable(adapter, goals[first], "er", float(len(others)), [m for m in memory if m],
+                                            ctx.cfg)  # fmt: skip
     val = MultiTaskValidationScores(ctx, specs=list(specs), goals=goals)
     try:
         opt, verdict = optimise_select_gate(ctx, trainable, collected, pairs, val, iteration, label="weights (MTL)")
@@ -75,8 +85,8 @@ def multitask_iteration(adapter: PolicyAdapter, specs: Sequence[TaskSpec], goals
         trainable.finish(trainable.reference())
         raise
     trainable.finish(verdict.candidate)
-    return {"outcome": verdict.outcome, "optimize": opt.summary(), "pairs": {s.name: len(data[s.name][2]) for s in specs},
-            "n_rollouts": {s.name: len(data[s.name][1].trajectories) for s in specs}}
+    return {"outcome": verdict.outcome, "optimize": opt.summary(), "skipped": skipped,
+            "pairs": {t: len(d[2]) for t, d in data.items()}}
 
 
 __all__ = ["MultiTaskValidationScores", "multitask_iteration"]

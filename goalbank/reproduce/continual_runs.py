@@ -80,12 +80,12 @@ def weights_sequence(runner: Runner, seed: int, method: str, lr: float, strength
 
 
 def pgt_cell(runner: Runner, cells: CellStore, seed: int, lr: float | None) -> dict[str, Any]:
-    key = ("cl", "pgt", seed, lr, stable_digest([runner.cfg.continual_tasks, runner.cfg.continual_iterations]))
+    key = ("cl", "pgt", seed, lr, stable_digest([runner.tasks_digest(runner.cfg.continual_tasks), runner.cfg.continual_iterations]))
     return cells.get(key, lambda: pgt_sequence(runner, seed, lr))
 
 
 def weights_cell(runner: Runner, cells: CellStore, seed: int, method: str, lr: float, strength: float) -> dict[str, Any]:
-    key = ("cl", method, seed, lr, strength, stable_digest([runner.cfg.continual_tasks, runner.cfg.continual_iterations]))
+    key = ("cl", method, seed, lr, strength, stable_digest([runner.tasks_digest(runner.cfg.continual_tasks), runner.cfg.continual_iterations]))
     return cells.get(key, lambda: weights_sequence(runner, seed, method, lr, strength))
 
 

@@ -22,7 +22,7 @@ from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.config import ReproduceConfig
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.registry import EXPERIMENTS
-from goalbank.reproduce.runs import Runner
+from goalbank.reproduce.runs import CELL_SCHEMA, Runner
 
 
 def header(cfg: ReproduceConfig, seconds: dict[str, float]) -> list[str]:
@@ -30,7 +30,7 @@ def header(cfg: ReproduceConfig, seconds: dict[str, float]) -> list[str]:
     return [
         "# goalbank reproduce: the paper's experiments on the embedded default (BabyAI)", "",
         f"{'A --quick smoke run: the numbers mean nothing. ' if c.quick else ''}Every method gets the same "
-        f"protocol: {c.iterations} iteration(s) of {c.rollouts} rollouts (more blocks until {c.min_winners} winners, "
+        f"protocol: {c.iterations} iteration(s) (the loss ablation and sample efficiency: 1; continual: {c.continual_iterations} per task) of {c.rollouts} rollouts (more blocks until {c.min_winners} winners, "
         f"at most {c.max_iteration_rollouts}), {c.epochs} epochs, checkpoint selection on {c.val_episodes} "
         f"validation seeds, hyperparameters chosen on {c.sweep_episodes} further validation seeds, and "
         f"{c.eval_episodes} paired evaluation seeds per split for every reported number (± is the 95% CI "
@@ -59,9 +59,11 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
               progress: Any = None, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Run `experiments` into `out`; finished cells are reused, so an interrupted run resumes."""
     out.mkdir(parents=True, exist_ok=True)
-    cells = CellStore(out / "cells", cfg.to_dict())
+    cells = CellStore(out / "cells", {"config": cfg.to_dict(), "schema": CELL_SCHEMA})
     runner = Runner(cfg, progress, log)
-    results: dict[str, Any] = read_json(out / "results.json").get("experiments", {}) if (out / "results.json").exists() else {}
+    earlier = read_json(out / "results.json") if (out / "results.json").exists() else {}
+    # results of another budget (a --quick run into a full run's folder) are never mixed in
+    results: dict[str, Any] = earlier.get("experiments", {}) if earlier.get("protocol") == cells.protocol else {}
     seconds: dict[str, float] = {}
     write_json(out / "config.json", {"config": cfg.to_dict(), "goalbank": version("goalbank"), "command": command,
                                      "python": sys.version.split()[0], "machine": platform.platform()})  # fmt: skip
@@ -72,7 +74,7 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
         seconds[exp.name] = time.perf_counter() - t0
         if exp.plot is not None:
             exp.plot(results[exp.name], out / f"{exp.name}.png")
-        write_json(out / "results.json", {"experiments": results, "seconds": seconds})
+        write_json(out / "results.json", {"protocol": cells.protocol, "experiments": results, "seconds": seconds})
         ordered = {k: results[k] for k in EXPERIMENTS if k in results}  # the paper's order, --only runs kept
         write_report(out, cfg, ordered, EXPERIMENTS, seconds)
     return {"results": results, "seconds": seconds, "computed": cells.computed}

@@ -35,6 +35,10 @@ from goalbank.tasks import TaskSpec, load_task
 from goalbank.trainables import PolicyWeightsTrainable
 
 WEIGHT_METHODS: tuple[str, ...] = ("full", "lora", "bitfit", "vera")
+#: bump when a change to goalbank's methods makes earlier cells stale (cells record results, not code)
+CELL_SCHEMA = 2
+#: adapter rank per PEFT method: VeRA's frozen random projections need a high rank (peft's default)
+PEFT_RANKS: dict[str, int] = {"lora": 8, "vera": 256, "bitfit": 0}
 
 
 @dataclasses.dataclass
@@ -75,28 +79,33 @@ class Runner:
         spec = self.spec(task, prompt)
         adapter = self.adapter(spec)
         cfg = self.tune_config(adapter, spec, seed, **over)
-        key = ("goal", task, seed, cfg.loss, stable_digest([cfg.to_dict(), spec.prompt]))
+        key = ("goal", task, seed, cfg.loss, stable_digest([cfg.to_dict(), self.identity(spec, adapter)]))
         return cells.get(key, lambda: self.goal_run(spec, adapter, cfg))
 
     def goal_run(self, spec: TaskSpec, adapter: PolicyAdapter, cfg: TuneConfig) -> dict[str, Any]:
         t0 = time.perf_counter()
-        with tempfile.TemporaryDirectory() as tmp:
-            bank = GoalBank(Path(tmp) / "bank")
-            report = tune(spec, adapter, bank, cfg, progress=self.progress, log=lambda _m: None)
-            versions = [i.version for i in bank.infos(spec.name)]
-            final = bank.get(f"{spec.name}:v{max(versions)}").goal
+        prompt_goal = adapter.initial_goal(spec.prompt).detach()
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                bank = GoalBank(Path(tmp) / "bank")
+                report = tune(spec, adapter, bank, cfg, progress=self.progress, log=lambda _m: None)
+                final = bank.get(f"{spec.name}:v{max(bank.versions(spec.name))}").goal
+            stages = {"prompt": {s: values_list(r.values) for s, r in report.baseline.items()},
+                      **{f"iter{i + 1}": {s: values_list(r.values) for s, r in ev.items()}
+                         for i, ev in enumerate(report.evals)}}  # fmt: skip
+            outcomes = [it.get("outcome") for it in report.iterations]
+            n_rollouts, stopped = [it.get("n_rollouts") for it in report.iterations], report.stopped
+        except NoPreferenceSignalError as e:  # as the weight methods do: the prompt stays, recorded
+            final, stages = prompt_goal, {"prompt": self.evaluate(adapter, spec, prompt_goal, "prompt")}
+            outcomes, n_rollouts, stopped = [f"stopped: {e.message}"], [], e.message
         return {
             "task": spec.name, "seed": cfg.seed, "prompt": spec.prompt["text"], "loss": cfg.loss, "lr": cfg.lr,
             "beta": cfg.beta, "ipo_tau": cfg.loss_config().tau if cfg.loss == "ipo" else None,
-            "slic_delta": cfg.slic_delta, "rollouts": cfg.rollouts,
-            "stages": {"prompt": {s: values_list(r.values) for s, r in report.baseline.items()},
-                       **{f"iter{i + 1}": {s: values_list(r.values) for s, r in ev.items()}
-                          for i, ev in enumerate(report.evals)}},
-            "outcomes": [it.get("outcome") for it in report.iterations],
-            "n_rollouts": [it.get("n_rollouts") for it in report.iterations],
-            "trainable_parameters": int(final.numel()),
+            "slic_delta": cfg.slic_delta, "rollouts": cfg.rollouts, "stages": stages, "outcomes": outcomes,
+            "n_rollouts": n_rollouts, "trainable_parameters": int(final.numel()),
             "sweep_score": self.sweep_score(adapter, spec, final),
-            "seconds": round(time.perf_counter() - t0, 1), "stopped": report.stopped,
+            "prompt_sweep_score": self.sweep_score(adapter, spec, prompt_goal),
+            "seconds": round(time.perf_counter() - t0, 1), "stopped": stopped,
         }  # fmt: skip
 
     def canonical_cell(self, cells: CellStore, task: str) -> dict[str, list[float]]:
@@ -108,15 +117,28 @@ class Runner:
             adapter = self.adapter(spec)
             goal = adapter.initial_goal({"kind": "text", "text": spec.canonical_prompt})
             return {"text": spec.canonical_prompt, "values": self.evaluate(adapter, spec, goal, "canonical")}
-        return cells.get(("canonical", task, self.cfg.eval_episodes), compute)["values"]
+        key = ("canonical", task, self.cfg.eval_episodes, self.tasks_digest((task,)))
+        return cells.get(key, compute)["values"]
 
     # ------------------------------------------------------------------ weight methods
 
+    def identity(self, spec: TaskSpec, adapter: PolicyAdapter) -> list[Any]:
+        """What else a cell depends on: the task spec, the policy's weights and the code's schema."""
+        return [CELL_SCHEMA, dataclasses.asdict(spec), adapter.fingerprint]
+
+    def tasks_digest(self, tasks: tuple[str, ...]) -> str:
+        """For cells over several tasks (sequences, multi-task): every spec and the policy."""
+        specs = [self.spec(t) for t in tasks]
+        return stable_digest([self.identity(s, self.adapter(s)) for s in specs])
+
     def weights_cell(self, cells: CellStore, task: str, seed: int, method: str, lr: float, **over: Any) -> dict[str, Any]:
-        key = ("weights", task, seed, method, lr, stable_digest(sorted(over.items())))
+        spec = self.spec(task)
+        adapter = self.adapter(spec)
+        cfg = self.tune_config(adapter, spec, seed, **over)
+        key = ("weights", task, seed, method, lr, stable_digest([cfg.to_dict(), self.identity(spec, adapter)]))
         return cells.get(key, lambda: self.weights_run(task, seed, method, lr, **over))
 
-    def weights_run(self, task: str, seed: int, method: str, lr: float, rank: int = 8, **over: Any) -> dict[str, Any]:
+    def weights_run(self, task: str, seed: int, method: str, lr: float, **over: Any) -> dict[str, Any]:
         """Full fine-tuning or a PEFT method, with the goal fixed at the prompt's, same protocol."""
         spec = self.spec(task)
         adapter = self.adapter(spec)
@@ -126,7 +148,7 @@ class Runner:
         factory = PolicyWeightsTrainable
         trainable_count = sum(p.numel() for m in adapter.modules() for p in m.parameters())
         if method != "full":
-            params = inject(adapter, method, rank)
+            params = inject(adapter, method, PEFT_RANKS[method])
             factory, trainable_count = peft_trainable_factory(params), sum(p.numel() for p in params)
         stages = {"prompt": self.evaluate(adapter, spec, goal, "prompt")}
         used, outcomes = 0, []
@@ -158,4 +180,4 @@ def best_of_sweep(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return max(runs, key=lambda r: r["sweep_score"])
 
 
-__all__ = ["WEIGHT_METHODS", "Runner", "best_of_sweep", "final_stage"]
+__all__ = ["CELL_SCHEMA", "PEFT_RANKS", "WEIGHT_METHODS", "Runner", "best_of_sweep", "final_stage"]

@@ -56,7 +56,9 @@ def render(result: dict[str, Any]) -> list[str]:
             body.append([r["task"], r["seed"], split, score(r["prompt"][split]), *cells,
                          diff_text(diff(d["ipo"]["final"][split], d["dpo"]["final"][split])),
                          diff_text(diff(d["slic"]["final"][split], d["dpo"]["final"][split]))])  # fmt: skip
-    lines = table(["task", "seed", "split", "prompt", "DPO", "IPO", "SLiC-HF", "IPO − DPO", "SLiC − DPO"], body)
+    lines = ["After 1 iteration, on identical rollouts and pairs. Every loss uses the adapter's default learning rate,",
+             "which was measured with DPO; only each loss's own parameter is swept.", ""]
+    lines += table(["task", "seed", "split", "prompt", "DPO", "IPO", "SLiC-HF", "IPO − DPO", "SLiC − DPO"], body)
     lines += ["", "Sweeps (final success on the sweep's validation seeds):", ""]
     lines += table(["task", "seed", "loss", "setting → sweep score"],
                    [[r["task"], r["seed"], loss, ", ".join(f"{next(iter(p.values())):g}: {s:.3f}" for p, s in v["sweep"])]

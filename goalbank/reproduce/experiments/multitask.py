@@ -19,7 +19,6 @@ from typing import Any
 
 from goalbank.baselines.multitask import multitask_iteration
 from goalbank.errors import NoPreferenceSignalError
-from goalbank.fileio import stable_digest
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.experiments.weights_baselines import method_choice, pgt_choice
@@ -47,7 +46,7 @@ def mtl_run(runner: Runner, seed: int, lr: float) -> dict[str, Any]:
 
 
 def mtl_cell(runner: Runner, cells: CellStore, seed: int, lr: float) -> dict[str, Any]:
-    key = ("mtl", seed, lr, stable_digest(list(runner.cfg.multitask_tasks)))
+    key = ("mtl", seed, lr, runner.tasks_digest(runner.cfg.multitask_tasks))
     return cells.get(key, lambda: mtl_run(runner, seed, lr))
 
 

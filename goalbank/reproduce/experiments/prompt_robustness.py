@@ -23,7 +23,7 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     seed = runner.cfg.seeds[0]
     for task, prompts in runner.cfg.robustness.items():
         runs = [runner.goal_cell(cells, task, seed, prompt=p) for p in prompts]
-        best = max(runs, key=lambda r: float(np.mean(r["stages"]["prompt"]["id"])))  # best initial prompt, on id
+        best = max(runs, key=lambda r: r["prompt_sweep_score"])  # the best initial prompt, chosen on validation seeds
         canonical = runner.canonical_cell(cells, task)
         for r in runs:
             final = final_stage(r)
@@ -31,8 +31,8 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
                          "vs_best_prompt": {s: diff(final[s], best["stages"]["prompt"][s]) for s in final},
                          "best_prompt": best["prompt"]})  # fmt: skip
             vs_best += list(rows[-1]["vs_best_prompt"].values())
-    return {"rows": rows, "verdicts": [verdict("from every initial prompt, the tuned goal is at least as good as the "
-                                               "best initial prompt", vs_best, kind="matches").to_dict()]}  # fmt: skip
+    return {"rows": rows, "verdicts": [verdict("from every initial prompt, the tuned goal beats the best initial prompt "
+                                               "(chosen on validation seeds)", vs_best).to_dict()]}  # fmt: skip
 
 
 def render(result: dict[str, Any]) -> list[str]:
