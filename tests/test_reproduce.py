@@ -159,9 +159,11 @@ def test_a_report_never_mixes_in_results_of_another_budget(tmp_path: Path) -> No
     from goalbank.reproduce.report import reproduce
     from goalbank.reproduce.runs import CELL_SCHEMA
 
-    (tmp_path / "results.json").write_text(json.dumps({"protocol": "another-budget", "experiments": {"gain_table": {}}}))
+    earlier = {"gain_table": {}, "dpo_vs_bc": {"rows": [], "verdicts": []}}  # dpo_vs_bc is not rerun below
+    (tmp_path / "results.json").write_text(json.dumps({"protocol": "another-budget", "experiments": earlier}))
     fake = Experiment("gain_table", "t", "c", run=lambda runner, cells: {"rows": [], "verdicts": []}, render=lambda r: ["x"])
     done = reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)
     stored = json.loads((tmp_path / "results.json").read_text())
     assert stored["protocol"] == CellStore(tmp_path, {"config": quick_config().to_dict(), "schema": CELL_SCHEMA}).protocol
     assert done["results"] == {"gain_table": {"rows": [], "verdicts": []}}
+    assert "dpo_vs_bc" not in stored["experiments"]  # the other budget's result was dropped, not kept

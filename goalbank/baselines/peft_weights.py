@@ -69,10 +69,4 @@ def peft_trainable_factory(params: list[torch.nn.Parameter]) -> Callable[[Policy
     return lambda adapter, goal: PolicyWeightsTrainable(adapter, goal, params=params)
 
 
-def count_trainable(adapter: PolicyAdapter, method: str, rank: int = 8) -> int:
-    import copy
-
-    return sum(p.numel() for p in inject(copy.deepcopy(adapter), method, rank))
-
-
-__all__ = ["PEFT_METHODS", "count_trainable", "inject", "peft_trainable_factory"]
+__all__ = ["PEFT_METHODS", "inject", "peft_trainable_factory"]

@@ -70,6 +70,11 @@ class ReproduceConfig:
         }  # fmt: skip
 
     @property
+    def compare_tasks(self) -> tuple[str, ...]:
+        """The tasks the method comparisons run on (the first three with room): each costs a grid."""
+        return self.tasks[:3]
+
+    @property
     def sweep_offset(self) -> int:
         """Sweep seeds follow the selection seeds and the stop test's, so no choice reuses them."""
         return self.val_episodes + 1000

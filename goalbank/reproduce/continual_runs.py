@@ -48,7 +48,7 @@ def pgt_sequence(runner: Runner, seed: int, lr: float | None) -> dict[str, Any]:
         bank = GoalBank(Path(tmp) / "bank")
         for spec in specs:
             over = {"iterations": runner.cfg.continual_iterations, **({"lr": lr} if lr is not None else {})}
-            tune(spec, adapter, bank, runner.tune_config(adapter, spec, seed, **over), progress=runner.progress,
+            tune(spec, adapter, bank, runner.tune_config(spec, seed, **over), progress=runner.progress,
                  log=lambda _m: None)  # fmt: skip
             goals[spec.name] = bank.get(f"{spec.name}:v{max(bank.versions(spec.name))}").goal  # read back
             rows.append(_row(runner, adapter, specs, goals, "(PGT)"))
@@ -62,7 +62,7 @@ def weights_sequence(runner: Runner, seed: int, method: str, lr: float, strength
     memory: list[TaskMemory] = []
     rows, notes, t0 = [], [], time.perf_counter()
     for spec in specs:
-        cfg = runner.tune_config(adapter, spec, seed, iterations=runner.cfg.continual_iterations)
+        cfg = runner.tune_config(spec, seed, iterations=runner.cfg.continual_iterations)
         used, data = 0, None
         for it in range(1, cfg.iterations + 1):
             try:

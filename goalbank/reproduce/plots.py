@@ -18,6 +18,16 @@ def pyplot():
     return plt
 
 
+def save(fig, path: Path) -> Path:
+    """Lay out, write and close a figure."""
+    plt = pyplot()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _err(values: Sequence[Sequence[float]]) -> tuple[list[float], list[list[float]]]:
     ests = [mean_ci(arr(v)) for v in values]
     return [e.mean for e in ests], [[max(0.0, e.mean - e.lo) for e in ests], [max(0.0, e.hi - e.mean) for e in ests]]
@@ -39,11 +49,7 @@ def curves(panels: dict[str, dict[str, list[Sequence[float]]]], lines: dict[str,
         ax.set_ylim(-0.02, 1.02)
         ax.set_ylabel(ylabel)
         ax.legend(fontsize=6)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def bars(groups: dict[str, dict[str, Sequence[float]]], path: Path, ylabel: str = "success") -> Path:
@@ -61,11 +67,7 @@ def bars(groups: dict[str, dict[str, Sequence[float]]], path: Path, ylabel: str 
     ax.set_ylabel(ylabel)
     ax.set_ylim(0, 1.05)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def heatmaps(summaries: dict[str, dict], path: Path) -> Path:
@@ -85,11 +87,7 @@ def heatmaps(summaries: dict[str, dict], path: Path) -> Path:
         ax.set_yticks(range(len(s["matrix"])), [f"after {t}" for t in s["tasks"][: len(s["matrix"])]], fontsize=6)
         bwt = s.get("bwt")
         ax.set_title(f"{name}" + (f"\nBWT {bwt['mean']:+.3f}" if bwt else ""), fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
-__all__ = ["bars", "curves", "heatmaps", "pyplot"]
+__all__ = ["bars", "curves", "heatmaps", "pyplot", "save"]

@@ -48,6 +48,7 @@ class Runner:
     cfg: ReproduceConfig
     progress: Any = None
     log: Any = print
+    policies: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict, repr=False)
 
     def spec(self, task: str, prompt: str | None = None) -> TaskSpec:
         spec = load_task(task)
@@ -56,8 +57,24 @@ class Runner:
     def adapter(self, spec: TaskSpec) -> PolicyAdapter:
         return get_family(spec.family).build_adapter(spec)  # a fresh policy: weight methods change it
 
-    def tune_config(self, adapter: PolicyAdapter, spec: TaskSpec, seed: int, **over: Any) -> TuneConfig:
-        return TuneConfig.resolve(adapter, spec.tuning, {**self.cfg.tune_overrides(seed), **over})
+    def policy(self, spec: TaskSpec) -> dict[str, Any]:
+        """The task's policy identity and tuning defaults, from one build per task: a cell's key
+        needs them, and a cell read back needs no policy at all."""
+        if spec.name not in self.policies:
+            adapter = self.adapter(spec)
+            self.policies[spec.name] = {"identity": adapter.identity(), "defaults": dict(adapter.tuning_defaults)}
+        return self.policies[spec.name]
+
+    def tune_config(self, spec: TaskSpec, seed: int, **over: Any) -> TuneConfig:
+        return TuneConfig.resolve(self.policy(spec)["defaults"], spec.tuning, {**self.cfg.tune_overrides(seed), **over})
+
+    def identity(self, spec: TaskSpec) -> list[Any]:
+        """What else a cell depends on: the task spec, the policy and the code's schema."""
+        return [CELL_SCHEMA, spec.to_dict(), self.policy(spec)["identity"]]
+
+    def tasks_digest(self, tasks: tuple[str, ...]) -> str:
+        """For cells over several tasks (sequences, multi-task): every spec and its policy."""
+        return stable_digest([self.identity(self.spec(t)) for t in tasks])
 
     def evaluate(self, adapter: PolicyAdapter, spec: TaskSpec, goal: torch.Tensor, label: str) -> dict[str, list[float]]:
         n = self.cfg.eval_episodes
@@ -77,14 +94,13 @@ class Runner:
         """PGT (or BC on the goal, `loss="bc"`) with the shared protocol, computed once: the
         cell's key is the resolved tuning config, so equal settings share one run."""
         spec = self.spec(task, prompt)
-        adapter = self.adapter(spec)
-        cfg = self.tune_config(adapter, spec, seed, **over)
-        key = ("goal", task, seed, cfg.loss, stable_digest([cfg.to_dict(), self.identity(spec, adapter)]))
-        return cells.get(key, lambda: self.goal_run(spec, adapter, cfg))
+        cfg = self.tune_config(spec, seed, **over)
+        key = ("goal", task, seed, cfg.loss, stable_digest([cfg.to_dict(), self.identity(spec)]))
+        return cells.get(key, lambda: self.goal_run(spec, cfg))
 
-    def goal_run(self, spec: TaskSpec, adapter: PolicyAdapter, cfg: TuneConfig) -> dict[str, Any]:
+    def goal_run(self, spec: TaskSpec, cfg: TuneConfig) -> dict[str, Any]:
         t0 = time.perf_counter()
-        prompt_goal = adapter.initial_goal(spec.prompt).detach()
+        adapter = self.adapter(spec)
         try:
             with tempfile.TemporaryDirectory() as tmp:
                 bank = GoalBank(Path(tmp) / "bank")
@@ -96,7 +112,8 @@ class Runner:
             outcomes = [it.get("outcome") for it in report.iterations]
             n_rollouts, stopped = [it.get("n_rollouts") for it in report.iterations], report.stopped
         except NoPreferenceSignalError as e:  # as the weight methods do: the prompt stays, recorded
-            final, stages = prompt_goal, {"prompt": self.evaluate(adapter, spec, prompt_goal, "prompt")}
+            final = adapter.initial_goal(spec.prompt).detach()
+            stages = {"prompt": self.evaluate(adapter, spec, final, "prompt")}
             outcomes, n_rollouts, stopped = [f"stopped: {e.message}"], [], e.message
         return {
             "task": spec.name, "seed": cfg.seed, "prompt": spec.prompt["text"], "loss": cfg.loss, "lr": cfg.lr,
@@ -104,9 +121,18 @@ class Runner:
             "slic_delta": cfg.slic_delta, "rollouts": cfg.rollouts, "stages": stages, "outcomes": outcomes,
             "n_rollouts": n_rollouts, "trainable_parameters": int(final.numel()),
             "sweep_score": self.sweep_score(adapter, spec, final),
-            "prompt_sweep_score": self.sweep_score(adapter, spec, prompt_goal),
             "seconds": round(time.perf_counter() - t0, 1), "stopped": stopped,
         }  # fmt: skip
+
+    def prompt_sweep_cell(self, cells: CellStore, task: str, prompt: str) -> float:
+        """A prompt's own goal on the sweep seeds: how the best of several prompts is chosen."""
+        spec = self.spec(task, prompt)
+
+        def compute() -> dict[str, Any]:
+            adapter = self.adapter(spec)
+            return {"score": self.sweep_score(adapter, spec, adapter.initial_goal(spec.prompt).detach())}
+        key = ("prompt_sweep", task, self.cfg.sweep_episodes, stable_digest([prompt, self.identity(spec)]))
+        return cells.get(key, compute)["score"]
 
     def canonical_cell(self, cells: CellStore, task: str) -> dict[str, list[float]]:
         """The canonical phrase on the eval seeds: the yardstick, never a start point."""
@@ -122,27 +148,15 @@ class Runner:
 
     # ------------------------------------------------------------------ weight methods
 
-    def identity(self, spec: TaskSpec, adapter: PolicyAdapter) -> list[Any]:
-        """What else a cell depends on: the task spec, the policy's weights and the code's schema."""
-        return [CELL_SCHEMA, dataclasses.asdict(spec), adapter.fingerprint]
-
-    def tasks_digest(self, tasks: tuple[str, ...]) -> str:
-        """For cells over several tasks (sequences, multi-task): every spec and the policy."""
-        specs = [self.spec(t) for t in tasks]
-        return stable_digest([self.identity(s, self.adapter(s)) for s in specs])
-
     def weights_cell(self, cells: CellStore, task: str, seed: int, method: str, lr: float, **over: Any) -> dict[str, Any]:
         spec = self.spec(task)
-        adapter = self.adapter(spec)
-        cfg = self.tune_config(adapter, spec, seed, **over)
-        key = ("weights", task, seed, method, lr, stable_digest([cfg.to_dict(), self.identity(spec, adapter)]))
-        return cells.get(key, lambda: self.weights_run(task, seed, method, lr, **over))
+        cfg = self.tune_config(spec, seed, **over)
+        key = ("weights", task, seed, method, lr, stable_digest([cfg.to_dict(), self.identity(spec)]))
+        return cells.get(key, lambda: self.weights_run(spec, cfg, method, lr))
 
-    def weights_run(self, task: str, seed: int, method: str, lr: float, **over: Any) -> dict[str, Any]:
+    def weights_run(self, spec: TaskSpec, cfg: TuneConfig, method: str, lr: float) -> dict[str, Any]:
         """Full fine-tuning or a PEFT method, with the goal fixed at the prompt's, same protocol."""
-        spec = self.spec(task)
         adapter = self.adapter(spec)
-        cfg = self.tune_config(adapter, spec, seed, **over)
         goal = adapter.initial_goal(spec.prompt).detach()
         t0 = time.perf_counter()
         factory = PolicyWeightsTrainable
@@ -163,7 +177,7 @@ class Runner:
             outcomes.append(info["outcome"])
             stages[f"iter{it}"] = self.evaluate(adapter, spec, goal, f"{method} iter {it}")
         return {
-            "task": task, "seed": seed, "method": method, "lr": lr, "trainable_parameters": trainable_count,
+            "task": spec.name, "seed": cfg.seed, "method": method, "lr": lr, "trainable_parameters": trainable_count,
             "stages": stages, "outcomes": outcomes, "sweep_score": self.sweep_score(adapter, spec, goal),
             "seconds": round(time.perf_counter() - t0, 1),
         }  # fmt: skip

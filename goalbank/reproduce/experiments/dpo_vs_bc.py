@@ -11,28 +11,19 @@ from typing import Any
 
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
+from goalbank.reproduce.experiments.weights_baselines import goal_sweep
 from goalbank.reproduce.plots import bars
-from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage
+from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
 LOSSES = ("dpo", "bc")
 
 
-def swept(runner: Runner, cells: CellStore, task: str, seed: int, loss: str) -> dict[str, Any]:
-    """The goal method's runs over the learning-rate grid, and the sweep's choice."""
-    runs = [runner.goal_cell(cells, task, seed, loss=loss, lr=lr) for lr in runner.cfg.goal_lrs]
-    return {"sweep": {str(r["lr"]): r["sweep_score"] for r in runs}, "chosen": best_of_sweep(runs)}
-
-
-def compare_tasks(runner: Runner) -> tuple[str, ...]:
-    return runner.cfg.tasks[: max(1, min(3, len(runner.cfg.tasks)))]
-
-
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, diffs = [], []
-    for task in compare_tasks(runner):
+    for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
-            by = {loss: swept(runner, cells, task, seed, loss) for loss in LOSSES}
+            by = {loss: goal_sweep(runner, cells, task, seed, loss) for loss in LOSSES}
             dpo, bc = (final_stage(by[m]["chosen"]) for m in LOSSES)
             cell = {"task": task, "seed": seed, "prompt": by["dpo"]["chosen"]["stages"]["prompt"],
                     "dpo": dpo, "bc": bc, "sweep": {m: by[m]["sweep"] for m in LOSSES},

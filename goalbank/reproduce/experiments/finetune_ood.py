@@ -20,7 +20,7 @@ from goalbank.reproduce.tables import diff, diff_text, relative, score, table, v
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, ood = [], []
-    for task in runner.cfg.tasks[: max(1, min(3, len(runner.cfg.tasks)))]:
+    for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
             pgt = pgt_choice(runner, cells, task, seed)
             ft = method_choice(runner, cells, task, seed, "full", runner.cfg.weight_lrs)

@@ -23,13 +23,9 @@ def grid(runner: Runner) -> dict[str, list[dict[str, Any]]]:
             "slic": [{"slic_delta": d} for d in c.slic_deltas]}  # fmt: skip
 
 
-def tasks(runner: Runner) -> tuple[str, ...]:
-    return runner.cfg.tasks[: max(1, min(3, len(runner.cfg.tasks)))]
-
-
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, verdicts_in = [], {"ipo": [], "slic": []}
-    for task in tasks(runner):
+    for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
             cell: dict[str, Any] = {"task": task, "seed": seed, "losses": {}}
             for loss, points in grid(runner).items():

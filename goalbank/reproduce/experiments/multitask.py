@@ -31,7 +31,7 @@ def mtl_run(runner: Runner, seed: int, lr: float) -> dict[str, Any]:
     specs = [runner.spec(t) for t in runner.cfg.multitask_tasks]
     adapter = runner.adapter(specs[0])
     goals = {s.name: adapter.initial_goal(s.prompt).detach() for s in specs}
-    cfgs = {s.name: runner.tune_config(adapter, s, seed) for s in specs}
+    cfgs = {s.name: runner.tune_config(s, seed) for s in specs}
     offsets = {s.name: 0 for s in specs}
     t0, outcomes = time.perf_counter(), []
     for it in range(1, runner.cfg.iterations + 1):

@@ -23,7 +23,7 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     seed = runner.cfg.seeds[0]
     for task, prompts in runner.cfg.robustness.items():
         runs = [runner.goal_cell(cells, task, seed, prompt=p) for p in prompts]
-        best = max(runs, key=lambda r: r["prompt_sweep_score"])  # the best initial prompt, chosen on validation seeds
+        best = max(runs, key=lambda r: runner.prompt_sweep_cell(cells, task, r["prompt"]))  # chosen on validation seeds
         canonical = runner.canonical_cell(cells, task)
         for r in runs:
             final = final_stage(r)

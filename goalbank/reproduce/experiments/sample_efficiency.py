@@ -29,7 +29,7 @@ def point(runner: Runner, cells: CellStore, task: str, seed: int, rollouts: int,
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     c = runner.cfg
     rows = []
-    for task in c.tasks[: max(1, min(2, len(c.tasks)))]:
+    for task in c.compare_tasks[:2]:
         for seed in c.seeds:
             rows.append({"task": task, "seed": seed,
                          "by_rollouts": [point(runner, cells, task, seed, n, None) for n in c.sample_rollouts],
@@ -45,7 +45,7 @@ def render(result: dict[str, Any]) -> list[str]:
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
-    from goalbank.reproduce.plots import pyplot
+    from goalbank.reproduce.plots import pyplot, save
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
@@ -63,10 +63,7 @@ def plot(result: dict[str, Any], path: Path) -> Path | None:
         ax.set_ylabel("id gain after 1 iteration")
         ax.axhline(0, color="black", lw=0.8)
         ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 EXPERIMENT = Experiment(

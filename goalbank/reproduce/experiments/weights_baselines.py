@@ -1,7 +1,6 @@
-"""Shared by experiments 4 and 7: a weight-training baseline against PGT, both swept.
-
-PGT's learning rate comes from the DPO sweep of experiment 2 (the same cells); each weight
-method's from its own grid, chosen the same way (final success on fresh validation seeds).
+"""The sweeps the method comparisons share: a goal method over the goal learning-rate grid
+(experiment 2's cells, reused by 4, 5 and 7 for PGT), and a weight method over its own grid,
+each chosen the same way (final success on fresh validation seeds).
 """
 
 from __future__ import annotations
@@ -12,9 +11,14 @@ from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage
 
 
+def goal_sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str) -> dict[str, Any]:
+    """The goal method's runs over the learning-rate grid, and the sweep's choice."""
+    runs = [runner.goal_cell(cells, task, seed, loss=loss, lr=lr) for lr in runner.cfg.goal_lrs]
+    return {"sweep": {str(r["lr"]): r["sweep_score"] for r in runs}, "chosen": best_of_sweep(runs)}
+
+
 def pgt_choice(runner: Runner, cells: CellStore, task: str, seed: int) -> dict[str, Any]:
-    runs = [runner.goal_cell(cells, task, seed, loss="dpo", lr=lr) for lr in runner.cfg.goal_lrs]
-    return best_of_sweep(runs)
+    return goal_sweep(runner, cells, task, seed, "dpo")["chosen"]
 
 
 def method_choice(runner: Runner, cells: CellStore, task: str, seed: int, method: str,
@@ -26,4 +30,4 @@ def method_choice(runner: Runner, cells: CellStore, task: str, seed: int, method
             "by_lr": {str(r["lr"]): final_stage(r) for r in runs}}  # fmt: skip
 
 
-__all__ = ["method_choice", "pgt_choice"]
+__all__ = ["goal_sweep", "method_choice", "pgt_choice"]
