@@ -162,6 +162,9 @@ class PolicyAdapter(ABC):
     #: starts episodes (no adapter-wide mutable state touched by `act`): in-process rollouts
     #: then overlap the policy with the simulator (goalbank.rollout.run_pipelined).
     concurrent_act: ClassVar[bool] = False
+    #: Names the layout `goal_independent_features` returns; change it when the layout changes,
+    #: so a feature cache written by an older version (the streaming path's) is not read back.
+    features_format: ClassVar[str] = ""
 
     _fingerprint: str | None = None
     #: The `-O key=value` options this adapter was built with (set by `Family.build_adapter`).

@@ -46,7 +46,9 @@ class StreamedLogProbs:
         order = sorted(range(self.n), key=lambda i: lengths[i])
         self.chunks = [order[s : s + chunk] for s in range(0, self.n, chunk)]
         self.cache_dir = (cache_dir or rollouts.root / "feature-cache") if use_cache else None
-        self.key = adapter.fingerprint.removeprefix("sha256:")[:16]
+        # the policy, and the layout of its features (a cache from an older layout is not read)
+        fmt = adapter.features_format
+        self.key = adapter.fingerprint.removeprefix("sha256:")[:16] + (f"-{fmt}" if fmt else "")
 
     def batch(self, idx: list[int]) -> TrajectoryBatch:
         trajs = self.rollouts.load([self.seeds[i] for i in idx])

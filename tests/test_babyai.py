@@ -143,6 +143,27 @@ def test_log_probs_match_the_acting_path_and_the_cache(adapter: BabyAIAdapter, r
             assert abs(float(lp) - float(full[3, k])) < 1e-4
 
 
+def test_distinct_frames_give_the_padded_batch_log_probs_and_goal_gradient(adapter: BabyAIAdapter, rollouts) -> None:
+    """The per-frame layers run once per distinct view; the result must not depend on that."""
+    goal, trajs = rollouts
+    batch = TrajectoryBatch.from_trajectories([*trajs[:10], trajs[2], trajs[2]])  # repeated views for sure
+    feats = adapter.goal_independent_features(batch)
+    assert feats[0].shape[0] < int(batch.mask.sum())  # some frames were shared
+    spatial, d = adapter.policy.encode(batch.obs["image"], batch.obs["direction"])  # every padded step
+    actions = batch.actions["action"].long().unsqueeze(-1)
+
+    def padded(g: torch.Tensor) -> torch.Tensor:
+        logp = torch.log_softmax(adapter.policy.sequence_logits(spatial, d, g), -1).gather(-1, actions).squeeze(-1)
+        return (logp * batch.mask).sum()
+
+    g1, g2 = goal.clone().requires_grad_(True), goal.clone().requires_grad_(True)
+    (adapter.log_probs(batch, g1, feats) * batch.mask).sum().backward()
+    padded(g2).backward()
+    assert torch.allclose(g1.grad, g2.grad, rtol=1e-4, atol=1e-5)
+    per_row = goal.expand(len(batch.ids), -1)  # one goal per row takes the other path
+    assert torch.allclose(adapter.log_probs(batch, per_row, feats), adapter.log_probs(batch, goal, feats), atol=1e-5)
+
+
 def test_tuning_gives_gradients_to_the_goal_only(adapter: BabyAIAdapter, rollouts) -> None:
     goal, trajs = rollouts
     pairs = select_success([t.success for t in trajs], 20, seed=0)

@@ -23,6 +23,12 @@ from goalbank.protocol import (
     sample_categorical,
 )
 
+#: Goal-independent features of a batch's distinct real frames: conv1 features (U, C, 7, 7),
+#: direction embeddings (U, E), and each real frame's row among them (R,), in mask order. A
+#: plain tuple, so the streaming path can save and memory-map it (torch.load weights_only).
+DistinctFrames = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "babyai_policy.safetensors"
 
 
@@ -38,6 +44,7 @@ def read_card(path: Path) -> dict[str, Any]:
 
 class BabyAIAdapter(PolicyAdapter):
     name = "babyai"
+    features_format: ClassVar[str] = "distinct-frames-1"
     # the measured recipe (shared/notes/pgt-pitfalls.md): unit-norm goal, small steps
     tuning_defaults: ClassVar[dict[str, Any]] = {
         # lr 3e-3 with projection back to the prompt's norm (the sphere the policy was trained
@@ -139,19 +146,28 @@ class BabyAIAdapter(PolicyAdapter):
     def env_action(self, actions: dict[str, np.ndarray], index: int) -> int:
         return int(actions["action"][index])
 
-    def goal_independent_features(self, batch: TrajectoryBatch) -> tuple[torch.Tensor, torch.Tensor]:
+    def goal_independent_features(self, batch: TrajectoryBatch) -> DistinctFrames:
+        """The encoder's output for the batch's distinct real frames, and where each real frame
+        (in mask order) is among them: computed once per trajectory set, so every tuning epoch
+        runs the goal-dependent layers once per distinct view rather than once per step."""
         p = self.placement
-        return self.policy.encode(p.inputs(batch.obs["image"]), p.inputs(batch.obs["direction"]))
+        mask = batch.mask.bool()
+        image = torch.as_tensor(batch.obs["image"])[mask]  # (R, 7, 7, 3)
+        direction = torch.as_tensor(batch.obs["direction"])[mask].reshape(-1, 1)
+        keys = torch.cat([image.reshape(image.shape[0], -1).long(), direction.long()], dim=1)
+        distinct, index = torch.unique(keys, dim=0, return_inverse=True)
+        spatial, d = self.policy.encode(p.inputs(distinct[:, :-1].reshape(-1, 7, 7, 3)), p.inputs(distinct[:, -1]))
+        return spatial, d, p.inputs(index)
 
     def log_probs(
-        self, batch: TrajectoryBatch, goal: torch.Tensor, features: Any | None = None
+        self, batch: TrajectoryBatch, goal: torch.Tensor, features: DistinctFrames | None = None
     ) -> torch.Tensor:
-        """Per-step log-probs with the goal-dependent per-frame layers on the real frames only
-        (one flat batch), so padding (38% of a length-bucketed chunk on pickup_blue_box
-        rollouts) costs them nothing."""
-        spatial, d = features if features is not None else self.goal_independent_features(batch)
+        """Per-step log-probs with the goal-dependent per-frame layers on the distinct real
+        frames only, so padding (38% of a length-bucketed chunk on pickup_blue_box rollouts) and
+        repeated views cost them nothing."""
+        spatial, d, index = features if features is not None else self.goal_independent_features(batch)
         p = self.placement
-        return self.policy.packed_log_probs(spatial, d, p.goal(goal), p.inputs(batch.mask),
+        return self.policy.packed_log_probs(spatial, d, index, p.goal(goal), p.inputs(batch.mask),
                                             p.inputs(batch.actions["action"])).float()
 
 

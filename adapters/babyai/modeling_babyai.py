@@ -83,16 +83,24 @@ class BabyAIPolicy(nn.Module):
         x = self.fuse(spatial, d, goal)
         return self.head(self.gru(x)[0], goal)
 
-    def packed_log_probs(self, spatial: torch.Tensor, d: torch.Tensor, goal: torch.Tensor,
-                         mask: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """`sequence_logits` followed by the log-prob of `actions`, with the per-frame layers on
-        the real frames of a padded batch only (`mask`, (N, T), True on a prefix of each row);
-        padded steps get 0. The GRU runs over the padded batch: on CPU its fused kernel is faster
-        than a packed sequence (benchmarks/tuning_epoch.py)."""
+    def packed_log_probs(self, spatial: torch.Tensor, d: torch.Tensor, frame_index: torch.Tensor,
+                         goal: torch.Tensor, mask: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """`sequence_logits` followed by the log-prob of `actions` for a padded batch (`mask`,
+        (N, T), True on a prefix of each row); padded steps get 0.
+
+        `spatial`, `d` are the encoder's output for the batch's *distinct* real frames and
+        `frame_index` (R,) maps each real frame (in `mask` order) to its row there: the
+        per-frame layers run once per distinct frame (a failing agent revisits the same view
+        often: 1.5x fewer frames on a poor prompt's pairs). The GRU runs over the padded batch:
+        on CPU its fused kernel is faster than a packed sequence (benchmarks/tuning_epoch.py)."""
         n, t = mask.shape
         rows = torch.arange(n, device=mask.device).unsqueeze(1).expand(n, t)[mask]
-        per_frame = goal if goal.dim() == 1 else goal[rows]
-        x_real = self.fuse(spatial[mask], d[mask], per_frame)  # (R, H)
+        if goal.dim() == 1:  # one goal: identical frames give identical features
+            x_real = self.fuse(spatial, d, goal)[frame_index]  # (R, H)
+            per_frame = goal
+        else:  # one goal per row: the same frame under two goals differs
+            per_frame = goal[rows]
+            x_real = self.fuse(spatial[frame_index], d[frame_index], per_frame)
         x = x_real.new_zeros(n, t, x_real.shape[-1]).index_put((mask.nonzero(as_tuple=True)), x_real)
         out = self.gru(x)[0]  # causal: the zeros after a row's last real step never reach its real outputs
         logits = self.head(out[mask], per_frame)  # (R, A)
