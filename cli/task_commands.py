@@ -76,29 +76,40 @@ def _warn_broken(plugins: tuple[Any, ...]) -> None:
         )
 
 
+def _family_needs(r: dict[str, Any]) -> str:
+    extra = f"goalbank[{r['extra']}]" if r["extra"] else ""
+    weights = r["weights"] if r["weights"] != "none" else ""
+    return ", ".join(filter(None, [extra, weights]))
+
+
 def _print_tasks_table(rows: list[dict[str, Any]]) -> None:
+    """One short line per task. What a family needs (its extra, its weights) and why a task
+    cannot run here are printed once each under the table (every Minecraft task shares them),
+    which keeps the table readable and quick to render (issue 13, T5)."""
     from rich.markup import escape
 
     table = Table(title="tasks")
     for col in ("task", "adapter", "metric", "prompt", "needs", "ready"):
         table.add_column(col, overflow="fold")
+    reasons: dict[str, int] = {}
+    family_needs: dict[str, str] = {}
     for r in rows:
-        needs = ", ".join(
-            filter(
-                None,
-                [
-                    f"goalbank[{r['extra']}]" if r["extra"] else "",
-                    r["weights"] if r["weights"] != "none" else "",
-                    *r["needs"],
-                ],
-            )
-        )
-        ready = "[green]yes[/]" if r["ready"] else f"[red]no[/] ({escape('; '.join(r['missing']))})"
+        if r["ready"]:
+            ready = "[green]yes[/]"
+        else:
+            why = "; ".join(m.replace(f" for task {r['name']}", "") for m in r["missing"])  # shared by tasks
+            ready = f"[red]no[/] [{reasons.setdefault(why, len(reasons) + 1)}]"
+        if needs := _family_needs(r):
+            family_needs[r["family"]] = needs
         adapter = r["family"] + (f" (or {', '.join(r['also_runs_with'])})" if r["also_runs_with"] else "")
         metric = r["metric"] + (" (people rank)" if r["ranking"] == "human" else "")
         prompt = r["prompt"] if len(r["prompt"] or "") <= 48 else r["prompt"][:47] + "…"
-        table.add_row(r["name"], adapter, metric, escape(prompt or "-"), escape(needs or "-"), ready)
+        table.add_row(r["name"], adapter, metric, escape(prompt or "-"), escape(", ".join(r["needs"]) or "-"), ready)
     console.print(table)
+    for family, needs in family_needs.items():
+        console.print(f"{family} needs {escape(needs)}", highlight=False, soft_wrap=True)
+    for why, k in reasons.items():
+        console.print(f"[{k}] {escape(why)}", highlight=False, soft_wrap=True)
 
 
 def _family_row(name: str, family: Any, package: str | None) -> dict[str, Any]:

@@ -86,3 +86,16 @@ def test_goalbank_tasks_lists_minecraft_tasks_and_what_they_need() -> None:
     assert ob["family"] == "groot" and ob["also_runs_with"] == ["steve1"] and ob["extra"] == "minecraft"
     assert "MineStudio_GROOT" in ob["weights"]
     assert not ob["ready"] and any("engine" in m for m in ob["missing"])  # no engine on this machine
+
+
+def test_goalbank_tasks_table_gives_each_shared_reason_once() -> None:
+    """Every Minecraft task cannot run here for the same reason: one footnote, not 19 copies."""
+    result = CliRunner().invoke(app, ["tasks"], terminal_width=200)
+    assert result.exit_code == 0, result.output
+    out = result.output
+    assert out.count("the Minecraft simulator cannot run here") == 1
+    assert out.count("groot needs goalbank[minecraft]") == 1
+    footnote = next(line for line in out.splitlines() if "the Minecraft simulator cannot run here" in line)
+    mark = footnote.split("]")[0] + "]"  # "[k]"
+    obsidian = next(line for line in out.splitlines() if "obsidian" in line)
+    assert f"no {mark}" in obsidian and "for task obsidian" not in out
