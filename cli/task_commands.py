@@ -82,15 +82,17 @@ def _family_needs(r: dict[str, Any]) -> str:
     return ", ".join(filter(None, [extra, weights]))
 
 
-def _print_tasks_table(rows: list[dict[str, Any]]) -> None:
-    """One short line per task. What a family needs (its extra, its weights) and why a task
-    cannot run here are printed once each under the table (every Minecraft task shares them),
-    which keeps the table readable and quick to render (issue 13, T5)."""
+def _print_tasks_table(rows: list[dict[str, Any]], wide: bool = False) -> None:
+    """One line per task at 80 columns (task, adapter, readiness as a mark); `wide` adds the
+    other adapters, metric, prompt and the task's own needs. What a family needs and why a task
+    cannot run here are printed once each under the table (every Minecraft task shares them)."""
+    from rich import box
     from rich.markup import escape
 
-    table = Table(title="tasks")
-    for col in ("task", "adapter", "metric", "prompt", "needs", "ready"):
-        table.add_column(col, overflow="fold")
+    table = Table(title="tasks", box=box.SIMPLE_HEAD, pad_edge=False)
+    cols = ("task", "adapter", "metric", "prompt", "needs", "ready") if wide else ("task", "adapter", "ready")
+    for col in cols:
+        table.add_column(col, overflow="fold", no_wrap=col in ("task", "ready"))
     reasons: dict[str, int] = {}
     family_needs: dict[str, str] = {}
     for r in rows:
@@ -101,15 +103,20 @@ def _print_tasks_table(rows: list[dict[str, Any]]) -> None:
             ready = f"[red]no[/] [{reasons.setdefault(why, len(reasons) + 1)}]"
         if needs := _family_needs(r):
             family_needs[r["family"]] = needs
+        if not wide:
+            table.add_row(r["name"], r["family"], ready)
+            continue
         adapter = r["family"] + (f" (or {', '.join(r['also_runs_with'])})" if r["also_runs_with"] else "")
         metric = r["metric"] + (" (people rank)" if r["ranking"] == "human" else "")
         prompt = r["prompt"] if len(r["prompt"] or "") <= 48 else r["prompt"][:47] + "…"
         table.add_row(r["name"], adapter, metric, escape(prompt or "-"), escape(", ".join(r["needs"]) or "-"), ready)
     console.print(table)
     for family, needs in family_needs.items():
-        console.print(f"{family} needs {escape(needs)}", highlight=False, soft_wrap=True)
+        console.print(f"{family} needs {escape(needs)}", highlight=False)
     for why, k in reasons.items():
-        console.print(f"[{k}] {escape(why)}", highlight=False, soft_wrap=True)
+        console.print(f"[{k}] {escape(why)}", highlight=False)
+    if not wide:
+        console.print("[dim]--wide adds metric, prompt and needs; --json gives everything[/]", highlight=False)
 
 
 def _family_row(name: str, family: Any, package: str | None) -> dict[str, Any]:
@@ -167,13 +174,23 @@ def _print_adapters_table(rows: list[dict[str, Any]]) -> None:
     console.print(table)
 
 
-def tasks(tasks_dir: TasksDirOption = None, json_out: JsonOption = False) -> None:
-    """List task specs and what each needs (adapter, extras, weights)."""
+def tasks(
+    tasks_dir: TasksDirOption = None,
+    family: Annotated[str | None, typer.Option("--family", help="Only tasks this adapter family runs.")] = None,
+    ready: Annotated[bool, typer.Option("--ready", help="Only tasks that can run on this machine.")] = False,
+    wide: Annotated[bool, typer.Option("--wide", help="Also show metric, prompt and needs.")] = False,
+    json_out: JsonOption = False,
+) -> None:
+    """List task specs, which adapter runs each and whether it can run here."""
     from goalbank.registry import broken_plugins, families
     from goalbank.tasks import available_tasks, check_with_family, read_task_file
 
     all_families = families()
     _warn_broken(broken_plugins())
+    if family is not None and family not in all_families:
+        from goalbank.errors import NotFoundError
+
+        raise NotFoundError(f"unknown adapter family {family!r}", hint=f"known: {', '.join(sorted(all_families))}")
     # a broken entry point whose name a working family also has does not stop that family
     broken = {p.name: p for p in broken_plugins() if p.name not in all_families}
     rows = []
@@ -184,9 +201,13 @@ def tasks(tasks_dir: TasksDirOption = None, json_out: JsonOption = False) -> Non
             rows.append(_broken_task_row(name, path, spec, plugin))
         else:
             rows.append(_task_row(name, path, check_with_family(spec), all_families))
+    if family is not None:
+        rows = [r for r in rows if family in (r["family"], *r["also_runs_with"])]
+    if ready:
+        rows = [r for r in rows if r["ready"]]
     if json_out:
         return print_json(rows)
-    _print_tasks_table(rows)
+    _print_tasks_table(rows, wide=wide)
     return None
 
 

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from goalbank.errors import TaskSpecError
 from goalbank.tasks import load_task, load_task_file, with_family
+from tests.conftest import run_cli
 
 pytestmark = pytest.mark.minecraft
 
@@ -99,3 +100,31 @@ def test_goalbank_tasks_table_gives_each_shared_reason_once() -> None:
     mark = footnote.split("]")[0] + "]"  # "[k]"
     obsidian = next(line for line in out.splitlines() if "obsidian" in line)
     assert f"no {mark}" in obsidian and "for task obsidian" not in out
+
+
+def test_goalbank_tasks_fits_80_columns_one_line_per_task() -> None:
+    result = CliRunner().invoke(app, ["tasks"], terminal_width=80)
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    rows = json.loads(CliRunner().invoke(app, ["tasks", "--json"]).output)
+    assert all(len(line) <= 80 for line in lines)
+    for r in rows:  # every task on exactly one line of its own, its mark on that line
+        (line,) = [ln for ln in lines if ln.split()[:1] == [r["name"]]]
+        assert ("yes" in line) == r["ready"] and ("no [" in line) == (not r["ready"])
+
+
+def test_goalbank_tasks_filters_by_family_and_readiness() -> None:
+    def names(*args: str) -> set[str]:
+        result = CliRunner().invoke(app, ["tasks", "--json", *args])
+        assert result.exit_code == 0, result.output
+        return {r["name"] for r in json.loads(result.output)}
+
+    everything, babyai, ready = names(), names("--family", "babyai"), names("--ready")
+    assert "pickup_yellow_key" in babyai and "obsidian" not in babyai and babyai < everything
+    assert "obsidian" in names("--family", "steve1")  # a family that also runs the task
+    assert "obsidian" not in ready and babyai <= ready  # no Minecraft engine here; BabyAI runs anywhere
+    bad = run_cli("tasks", "--family", "nope")
+    assert bad.returncode == 2 and "unknown adapter family 'nope'" in bad.stderr and "babyai" in bad.stderr
+    assert "Traceback" not in bad.stderr and not bad.stdout
+    wide = CliRunner().invoke(app, ["tasks", "--wide", "--family", "babyai"], terminal_width=200).output
+    assert "fetch the golden key" in wide and "metric" in wide
