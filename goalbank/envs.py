@@ -6,9 +6,22 @@ size) over those, so a task spec never has to know which policy resolution it wi
 
 from __future__ import annotations
 
+import contextlib
+import warnings
+from collections.abc import Iterator
 from typing import Any
 
 from goalbank.tasks import TaskSpec
+
+
+@contextlib.contextmanager
+def quiet_simulator_import() -> Iterator[None]:
+    """Import a simulator without pygame's "pkg_resources is deprecated" warning: pygame (under
+    minigrid and gym-pusht) prints it on import, which is noise for every user of the Python
+    API and not ours to fix. Only that warning is silenced, only during the import."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="pkg_resources is deprecated", category=UserWarning)
+        yield
 
 
 def env_options(spec: TaskSpec, split: str, adapter: Any = None) -> dict[str, Any]:

@@ -211,3 +211,19 @@ def test_pretraining_smoke_run(tmp_path: Path) -> None:
     assert card["pretrain"]["demos"] == 40 and card["training"]["epochs"] == 2
     assert BabyAIAdapter(out).fingerprint == card["fingerprint"]
     assert np.isfinite(card["training"]["final"]["loss"])
+
+
+def test_the_python_api_imports_the_simulator_without_pygame_noise() -> None:
+    """pygame warns about pkg_resources when minigrid imports it; the library silences exactly that."""
+    code = (
+        "import goalbank\n"
+        "from goalbank.envs import env_factory\n"
+        "from goalbank.tasks import load_task\n"
+        "env = env_factory(load_task('pickup_yellow_key'), 'id')()\n"
+        "env.reset(seed=0)\n"
+        "import warnings\n"
+        "warnings.warn('pkg_resources is deprecated (ours, after the import)', UserWarning)\n"
+    )
+    r = subprocess.run([sys.executable, "-W", "default", "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "pygame" not in r.stderr and "(ours, after the import)" in r.stderr  # only the import was quieted

@@ -14,9 +14,13 @@ from functools import partial
 from typing import Any
 
 from goalbank.adapters.babyai.task_options import INSTRS, OBJ_TYPES
-from minigrid.core.constants import COLOR_NAMES
-from minigrid.envs.babyai.core.roomgrid_level import RoomGridLevel
-from minigrid.envs.babyai.core.verifier import GoToInstr, ObjDesc, PickupInstr
+
+from goalbank.envs import quiet_simulator_import
+
+with quiet_simulator_import():
+    from minigrid.core.constants import COLOR_NAMES
+    from minigrid.envs.babyai.core.roomgrid_level import RoomGridLevel
+    from minigrid.envs.babyai.core.verifier import GoToInstr, ObjDesc, PickupInstr
 
 
 class TargetLevel(RoomGridLevel):

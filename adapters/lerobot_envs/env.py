@@ -94,7 +94,10 @@ class LeRobotEnv:
     """One LeRobot env slot with gymnasium's single-env API (reset(seed=), step(a))."""
 
     def __init__(self, options: dict[str, Any]) -> None:
-        from lerobot.envs.factory import make_env, make_env_config, make_env_pre_post_processors
+        from goalbank.envs import quiet_simulator_import
+
+        with quiet_simulator_import():
+            from lerobot.envs.factory import make_env, make_env_config, make_env_pre_post_processors
 
         self.options = dict(options)
         suite = options["suite"]
@@ -104,7 +107,8 @@ class LeRobotEnv:
         else:
             check_libero()
             self.env_cfg = make_env_config("libero", task=suite, task_ids=[options["task_id"]], **kwargs)
-        envs = make_env(self.env_cfg, n_envs=1)
+        with quiet_simulator_import():  # make_env imports gym_pusht (and pygame) itself
+            envs = make_env(self.env_cfg, n_envs=1)
         self.vec = next(iter(next(iter(envs.values())).values()))
         self.env_pre, self.env_post = make_env_pre_post_processors(self.env_cfg, None)
         self.task_text = options.get("task_text") or self._env_task() or ""
