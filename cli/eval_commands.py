@@ -14,50 +14,78 @@ def _fmt(e) -> str:  # Estimate
     return f"{e.mean:.3f} [{e.lo:.3f}, {e.hi:.3f}]"
 
 
-def eval_table(results) -> Table:
-    baseline = any(s.baseline is not None for r in results for s in r.splits)
-    table = Table(title="goalbank eval (95% CI, paired seeds)")
-    cols = ["task", "split", "ref", "score", "recorded", "Δ vs recorded", "changed", "verdict"]
-    if baseline:
-        cols += ["prompt", "Δ vs prompt", "rel."]
-    for c in cols:
-        table.add_column(c, overflow="fold")
+def _diff(d) -> str:  # Estimate of a difference
+    return f"{d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]" if d else "-"
+
+
+NUMERIC = {"score", "recorded", "Δ vs recorded", "changed", "prompt", "Δ vs prompt", "rel.", "canonical",
+           "Δ vs canonical"}
+
+
+def eval_columns(baseline: bool, canonical: bool, wide: bool) -> list[str]:
+    """At 80 columns: the score, its change and the verdict (and with --baseline the gain over
+    the prompt); --wide adds the ref, what was recorded, changed episodes and the rest."""
+    if wide:
+        cols = ["task", "split", "ref", "score", "recorded", "Δ vs recorded", "changed", "verdict"]
+        cols += ["prompt", "Δ vs prompt", "rel."] if baseline else []
+        return cols + (["canonical", "Δ vs canonical"] if canonical else [])
+    return ["task", "split", "score", "Δ vs prompt" if baseline else "Δ vs recorded", "verdict"]
+
+
+def split_cells(r, s) -> dict[str, str]:
     style = {"ok": "green", "improved": "blue", "regressed": "bold red", "unrecorded": "yellow"}
+    rec = s.recorded
+    mark = "" if s.comparison in ("paired", "") else " *"
+    return {
+        "task": r.task, "split": s.split, "ref": r.ref, "score": _fmt(s.estimate),
+        "recorded": f"{rec['mean']:.3f} (n={rec.get('n', '?')})" if rec else "-",
+        "Δ vs recorded": (_diff(s.diff) if s.diff else "CIs only") + mark if rec else "-",
+        "changed": f"{s.changed_episodes}/{s.estimate.n}" if s.changed_episodes is not None else "-",
+        "verdict": f"[{style.get(s.verdict, 'white')}]{s.verdict}[/]" + mark,
+        "prompt": _fmt(s.baseline) if s.baseline else "-",
+        "Δ vs prompt": _diff(s.baseline_diff),
+        "rel.": f"{100 * s.relative_improvement:+.0f}%" if s.relative_improvement is not None else "-",
+        "canonical": _fmt(s.canonical) if s.canonical else "-",
+        "Δ vs canonical": _diff(s.canonical_diff),
+    }
+
+
+def eval_table(results, wide: bool = False) -> Table:
+    splits = [s for r in results for s in r.splits]
+    baseline = any(s.baseline is not None for s in splits)
+    canonical = any(s.canonical is not None for s in splits)
+    paired = all(s.comparison in ("paired", "") for s in splits)
+    title = "goalbank eval (95% CI, paired seeds)" if paired else "goalbank eval (95% CI; * not fully paired, see below)"
+    table = Table(title=title)
+    cols = eval_columns(baseline, canonical, wide)
+    for c in cols:
+        table.add_column(c, overflow="fold", no_wrap=c in NUMERIC)  # a number is never split across lines
     for r in results:
         if r.status != "ok":
-            table.add_row(
-                r.task,
-                "-",
-                r.ref,
-                "-",
-                "-",
-                "-",
-                "-",
-                f"[bold red]error[/]: {r.error}",
-                *([""] * (3 if baseline else 0)),
-            )
+            cells = {c: "-" for c in cols} | {"task": r.task, "ref": r.ref, "verdict": "[bold red]error[/]"}
+            table.add_row(*(cells[c] for c in cols))
             continue
         for s in r.splits:
-            rec = s.recorded
-            row = [
-                r.task,
-                s.split,
-                r.ref,
-                _fmt(s.estimate),
-                f"{rec['mean']:.3f} (n={rec.get('n', '?')})" if rec else "-",
-                f"{s.diff.mean:+.3f} [{s.diff.lo:+.3f}, {s.diff.hi:+.3f}]" if s.diff else "-",
-                f"{s.changed_episodes}/{s.estimate.n}" if s.changed_episodes is not None else "-",
-                f"[{style.get(s.verdict, 'white')}]{s.verdict}[/]",
-            ]
-            if baseline:
-                d = s.baseline_diff
-                row += [
-                    _fmt(s.baseline) if s.baseline else "-",
-                    f"{d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]" if d else "-",
-                    f"{100 * s.relative_improvement:+.0f}%" if s.relative_improvement is not None else "-",
-                ]
-            table.add_row(*row)
+            cells = split_cells(r, s)
+            table.add_row(*(cells[c] for c in cols))
     return table
+
+
+def eval_notes(results, wide: bool) -> list[str]:
+    """What the table cannot say in a cell: errors, partial pairing, the canonical phrase."""
+    notes = []
+    for r in results:
+        if r.status != "ok":
+            notes.append(f"[bold red]{r.task}:[/] {r.error}" + (f" [yellow]hint:[/] {r.hint}" if r.hint else ""))
+        for s in r.splits:
+            if s.comparison not in ("paired", ""):
+                how = ("recorded without per-episode values: CIs compared, not paired seeds"
+                       if s.comparison == "ci-overlap" else s.comparison + " episodes (the same seeds)")
+                notes.append(f"* {r.task} {s.split}: {how}")
+            if s.canonical is not None and not wide:
+                notes.append(f"{r.task} {s.split}: canonical phrase {_fmt(s.canonical)}, "
+                             f"goal - canonical {_diff(s.canonical_diff)}")
+    return notes
 
 
 TasksOption = Annotated[list[str] | None, typer.Argument(help="Tasks to evaluate (or --all).")]
@@ -69,7 +97,7 @@ EpisodesOption = Annotated[
         int | None, typer.Option(help="Episodes per split (default: as recorded).")
     ]
 BaselineOption = Annotated[
-        bool, typer.Option(help="Also evaluate the raw-prompt goal; report the gain.")
+        bool, typer.Option(help="Also evaluate the raw-prompt goal (and the canonical phrase) on the same seeds; report the gain.")
     ]
 AllowMismatchOption = Annotated[
         bool, typer.Option(help="Evaluate even if the policy fingerprint changed.")
@@ -101,6 +129,7 @@ def eval_cmd(
     pool: PoolOption = "process",
     plot: PlotOption = None,
     trusted: TrustedOption = None,
+    wide: Annotated[bool, typer.Option("--wide", help="Show every column (ref, recorded, changed episodes, ...).")] = False,
     bank: BankOption = None,
     json_out: JsonOption = False,
 ) -> None:
@@ -140,10 +169,10 @@ def eval_cmd(
             }
         )
     else:
-        console.print(eval_table(results))
+        console.print(eval_table(results, wide=wide))
+        for note in eval_notes(results, wide):
+            console.print(note, highlight=False)
         for r in results:
-            if r.status != "ok" and r.hint:
-                console.print(f"[yellow]{r.task}:[/] {r.hint}")
             if r.signature is not None:
                 mark = "[green]signed[/]" if r.signature["status"] == "signed" else f"[red]{r.signature['status']}[/]"
                 console.print(f"{r.ref}: signature {mark}")

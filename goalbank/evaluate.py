@@ -98,6 +98,17 @@ def seed_set_id(spec: TaskSpec, split: str, n: int, offset: int = 0) -> str:
     return f"{spec.name}/{split}/{s.seeds.start + offset}+{n}/{EVAL_SALT}"
 
 
+def same_first_seed(recorded: str | None, current: str) -> bool:
+    """Whether two seed sets start at the same seed with the same salt (so their first episodes
+    pair one to one, whatever their lengths). An unrecorded set is taken as today's."""
+    if recorded is None:
+        return True
+    a, b = recorded.split("/"), current.split("/")
+    if len(a) != 4 or len(b) != 4:
+        return recorded == current
+    return a[:2] == b[:2] and a[3] == b[3] and a[2].split("+")[0] == b[2].split("+")[0]
+
+
 def outcome_values(spec: TaskSpec, outcomes: list[Outcome]) -> np.ndarray:
     if spec.metric == "success":
         return np.array([float(o.success) for o in outcomes])
@@ -166,6 +177,8 @@ class SplitVerdict:
     baseline: Estimate | None = None
     baseline_diff: Estimate | None = None
     relative_improvement: float | None = None
+    canonical: Estimate | None = None  # with a baseline: the spec's canonical phrase, same seeds
+    canonical_diff: Estimate | None = None
 
     def to_dict(self) -> dict[str, Any]:
         rec = {k: v for k, v in (self.recorded or {}).items() if k != "episodes"} if self.recorded else None
@@ -181,6 +194,8 @@ class SplitVerdict:
             "baseline": self.baseline.to_dict() if self.baseline else None,
             "diff_vs_baseline": self.baseline_diff.to_dict() if self.baseline_diff else None,
             "relative_improvement": self.relative_improvement,
+            "canonical": self.canonical.to_dict() if self.canonical else None,
+            "diff_vs_canonical": self.canonical_diff.to_dict() if self.canonical_diff else None,
         }
 
 
@@ -215,28 +230,27 @@ class TaskEval:
 
 
 def compare(new: np.ndarray, estimate: Estimate, recorded: dict[str, Any] | None) -> dict[str, Any]:
-    """Verdict for one split against what was recorded when the goal was stored."""
+    """Verdict for one split against what was recorded when the goal was stored.
+
+    Episode i is the same seed with the same salt in both runs, so any two runs from the same
+    first seed pair on their common first episodes (`eval --episodes N` against a recorded 1,000
+    pairs on min(N, 1,000)); only without per-episode values do the CIs get compared instead."""
     if not recorded:
         return {"verdict": "unrecorded"}
     old = decode_values(recorded)
-    if old is not None and len(old) == len(new):
-        changed = int((old != new).sum())
-        if changed == 0:
-            return {
-                "verdict": "ok",
-                "changed_episodes": 0,
-                "comparison": "paired",
-                "diff": paired_diff_ci(new, old),
-                "p": 1.0,
-            }
+    if old is not None and len(old) and len(new):
+        n_old, n_new = len(old), len(new)
+        k = min(n_old, n_new)
+        old, new = old[:k], new[:k]
         diff = paired_diff_ci(new, old)
-        verdict = "regressed" if diff.hi < 0 else "improved" if diff.lo > 0 else "ok"
+        changed = int((old != new).sum())
+        verdict = "ok" if changed == 0 else "regressed" if diff.hi < 0 else "improved" if diff.lo > 0 else "ok"
         return {
             "verdict": verdict,
             "changed_episodes": changed,
-            "comparison": "paired",
+            "comparison": "paired" if n_old == n_new else f"paired on the first {k} of {n_old} recorded",
             "diff": diff,
-            "p": paired_test(new, old),
+            "p": 1.0 if changed == 0 else paired_test(new, old),
         }
     lo, hi = recorded.get("lo"), recorded.get("hi")
     if lo is None or hi is None:
@@ -317,12 +331,13 @@ def checked_adapter(bank_record: Any, spec: TaskSpec, options: dict[str, Any],
 
 
 def evaluate_split(run: EvalRun, adapter: PolicyAdapter, spec: TaskSpec, record: Any, split: str,
-                   prompt_goal: torch.Tensor | None) -> SplitVerdict:
-    """One split: replay the recorded seeds, compare episode by episode, and the prompt beside it."""
+                   prompt_goal: torch.Tensor | None, canonical_goal: torch.Tensor | None = None) -> SplitVerdict:
+    """One split: replay the recorded seeds, compare episode by episode, and the prompt (and the
+    canonical phrase) beside it on the same seeds."""
     rec = record.meta.metrics.get(split)
     n = int(rec["n"]) if rec and "n" in rec and run.episodes is None else (run.episodes or 500)
     r = run.run(adapter, spec, record.goal.to(adapter.goal_dtype), split, n, record.ref)
-    if rec and rec.get("seed_set") not in (None, r.seed_set):
+    if rec and not same_first_seed(rec.get("seed_set"), r.seed_set):
         rec = {k: v for k, v in rec.items() if k != "episodes"}  # other seeds: no pairing possible
     v = SplitVerdict(split=split, estimate=r.estimate, recorded=rec, **compare(r.values, r.estimate, rec))
     if prompt_goal is not None:
@@ -330,6 +345,9 @@ def evaluate_split(run: EvalRun, adapter: PolicyAdapter, spec: TaskSpec, record:
         v.baseline = b.estimate
         v.baseline_diff = paired_diff_ci(r.values, b.values)
         v.relative_improvement = relative_improvement(b.estimate.mean, r.estimate.mean)
+    if canonical_goal is not None:
+        c = run.run(adapter, spec, canonical_goal, split, n, "canonical")
+        v.canonical, v.canonical_diff = c.estimate, paired_diff_ci(r.values, c.values)
     return v
 
 
@@ -364,8 +382,10 @@ def evaluate_task(
         cache = adapters if adapters is not None else {}
         adapter = checked_adapter(record, spec, adapter_options or {}, cache, allow_mismatch)
         prompt_goal = _prompt_goal(bank, task, adapter, spec) if baseline else None
+        canonical = (adapter.initial_goal({**spec.prompt, "text": spec.canonical_prompt}).to(adapter.goal_dtype)
+                     if baseline and spec.canonical_prompt and spec.prompt.get("kind") == "text" else None)
         result = TaskEval(task=task, ref=record.ref, status="ok", adapter=adapter.name, signature=signature)
-        result.splits = [evaluate_split(run, adapter, spec, record, s, prompt_goal) for s in spec.eval]
+        result.splits = [evaluate_split(run, adapter, spec, record, s, prompt_goal, canonical) for s in spec.eval]
         return result
     except GoalbankError as e:
         return TaskEval(task=task, ref=ref, status="error", error=e.message, hint=e.hint)

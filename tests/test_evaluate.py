@@ -70,6 +70,35 @@ def test_eval_all_matches_what_tuning_recorded(tuned: GoalBank) -> None:
         assert s.baseline is not None and s.baseline_diff.lo > 0 and s.relative_improvement > 0
 
 
+def test_fewer_episodes_than_recorded_still_pair_on_the_first_seeds(tuned: GoalBank) -> None:
+    (full,) = evaluate_bank(tuned, alias=None)
+    (part,) = evaluate_bank(tuned, alias=None, episodes=80, baseline=True)
+    for a, b in zip(full.splits, part.splits, strict=True):
+        assert b.comparison == "paired on the first 80 of 200 recorded" and b.changed_episodes == 0
+        assert b.verdict == "ok" and b.diff.n == 80 and a.comparison == "paired"
+        assert b.canonical is not None and b.canonical_diff.n == 80  # the canonical phrase "right", same seeds
+
+
+def test_eval_table_at_80_columns_splits_no_number_and_says_what_is_paired(tuned: GoalBank) -> None:
+    import os
+
+    from goalbank.cli.eval_commands import eval_notes, eval_table
+    from rich.console import Console
+
+    results = evaluate_bank(tuned, alias=None, episodes=80, baseline=True)
+    console = Console(width=80, record=True, file=open(os.devnull, "w"))  # noqa: SIM115
+    console.print(eval_table(results))
+    for note in eval_notes(results, wide=False):
+        console.print(note)
+    text = console.export_text()
+    assert all(len(line) <= 80 for line in text.splitlines())
+    for s in results[0].splits:
+        e, d = s.estimate, s.baseline_diff
+        assert f"{e.mean:.3f} [{e.lo:.3f}, {e.hi:.3f}]" in text and f"{d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]" in text
+    assert "paired seeds" not in text.splitlines()[0] and "paired on the first 80 of 200 recorded" in text
+    assert "canonical phrase" in text
+
+
 def test_a_goal_replaced_by_a_bad_one_is_a_regression(tuned: GoalBank, tmp_path: Path) -> None:
     bank = _copy(tuned, tmp_path)
     good = bank.get("toy_right@prod")
