@@ -40,6 +40,10 @@ def test_tune_end_to_end(tmp_path: Path) -> None:
     assert bank.versions("toy_right")[0] == 1 and bank.verify().ok
     table = run_cli("tune", "toy_right", *SMALL, "--seed", "1", bank=tmp_path / "b")
     assert table.returncode == 0 and "before / after" in table.stdout and "iter 1" in table.stdout
+    # stderr is a pipe here, not a terminal: plain progress lines, each phase with done/total
+    lines = [ln for ln in table.stderr.splitlines() if "(100%)" in ln]
+    assert any(ln.startswith("rollouts") for ln in lines) and any(ln.startswith("eval") for ln in lines)
+    assert "━" not in table.stderr  # no bar drawn for a reader that cannot redraw it
 
 
 def test_tune_bad_input(tmp_path: Path) -> None:
