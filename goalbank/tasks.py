@@ -383,7 +383,7 @@ def check_with_family(spec: TaskSpec) -> TaskSpec:
             field_name = "env" if problems[0] in own_problems else f"{where}.options"
             raise TaskSpecError(
                 f"{spec.path}: field `{field_name}`: {problems[0]}",
-                hint="see the family's task docs for its environment options",
+                hint=f"the {spec.family} environment's keys, with their types and ranges: docs/env-options.md",
             )
     return spec
 

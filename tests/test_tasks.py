@@ -61,9 +61,9 @@ def test_spec_fields(tmp_path: Path) -> None:
         (lambda t: t.replace("max_steps = 20", 'max_steps = "20"'), "max_steps", "episode step limit"),
         (lambda t: t.replace('family = "toy"', 'family = "nope"'), "family", "registered adapters"),
         (lambda t: t.replace("start = 2000", "start = 50"), "eval.ood.seeds", "disjoint"),
-        (lambda t: t.replace("length = 13", "lenght = 13"), "eval.ood.options", "family's task docs"),
-        (lambda t: t.replace("length = 9", "length = 1"), "env", "family's task docs"),
-        (lambda t: t.replace("length = 9", 'length = "9"'), "env", "family's task docs"),
+        (lambda t: t.replace("length = 13", "lenght = 13"), "eval.ood.options", "docs/env-options.md"),
+        (lambda t: t.replace("length = 9", "length = 1"), "env", "docs/env-options.md"),
+        (lambda t: t.replace("length = 9", 'length = "9"'), "env", "docs/env-options.md"),
         (lambda t: t + "\n[tuning]\nlearning_rate = 1\n", "tuning.learning_rate", "allowed:"),
         (lambda t: "colour = 1\n" + t, "colour", "allowed top-level"),
         (lambda t: t.replace('text = "go right"', 'txt = "go right"'), "prompt", "text"),
@@ -170,3 +170,21 @@ def test_env_option_schemas_match_the_environments() -> None:
     for key, option in babyai_options.OPTIONS.items():
         if key != "max_steps":  # the task's max_steps, set by env_factory
             assert params[key].default == option.default, key
+
+
+def test_env_options_page_lists_every_key_of_every_schema(tmp_path: Path) -> None:
+    """docs/env-options.md is where an invalid key's error points: it must list every key as the schema says."""
+    from goalbank.adapters.babyai import task_options as babyai_options
+    from goalbank.adapters.lerobot_envs import spec as lerobot_spec
+    from goalbank.adapters.toy import task_options as toy_options
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "env-options.md").read_text()
+    for schema in (babyai_options.OPTIONS, toy_options.OPTIONS):
+        for key, option in schema.items():
+            assert f"| `{key}` | {option.describe()} |" in page, key
+    for key, (_, _, meaning) in lerobot_spec.OPTIONS.items():
+        assert f"| `{key}` |" in page and meaning in page, key
+    bad = _write(tmp_path, BABYAI.format(name="crowded", room=8, dists=30), name="crowded")
+    with pytest.raises(TaskSpecError, match="num_dists") as e:
+        load_task_file(bad)
+    assert "docs/env-options.md" in e.value.hint and "babyai" in e.value.hint
