@@ -7,3 +7,17 @@ third-party package's would. Shared, non-family modules live beside them: `minec
 and `option_schema.py` (environment option declarations). Importing this package, or any
 family's, never imports a heavy dependency.
 """
+
+from typing import Any
+
+
+def load(family: str, **options: Any) -> Any:
+    """The policy adapter of `family` ("babyai", "groot", ...), built exactly as `goalbank`
+    builds it; `options` are what `-O key=value` passes on the command line (e.g.
+    `checkpoint=...`, `device="cuda"`). Imports the family's dependencies only now."""
+    from goalbank.registry import get_family
+
+    return get_family(family).build_adapter(None, options)
+
+
+__all__ = ["load"]

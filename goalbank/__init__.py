@@ -17,12 +17,15 @@ _LAZY = {
     "default_home": "goalbank.bank.store",
     "GoalMeta": "goalbank.bank.format",
     "load": "goalbank.deploy",
+    "run_episode": "goalbank.episode",
+    "load_policy": "goalbank.episode",
 }
 
 if TYPE_CHECKING:
     from goalbank.bank.format import GoalMeta
     from goalbank.bank.store import GoalBank, GoalInfo, GoalRecord, default_home, file_prompt
     from goalbank.deploy import load
+    from goalbank.episode import load_policy, run_episode
 
 
 def __getattr__(name: str) -> Any:
@@ -42,4 +45,6 @@ __all__ = [
     "default_home",
     "file_prompt",
     "load",
+    "load_policy",
+    "run_episode",
 ]
