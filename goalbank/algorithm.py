@@ -25,6 +25,7 @@ from typing import Any
 
 import torch
 
+from goalbank.budget import episode_budget
 from goalbank.config import TuneConfig
 from goalbank.errors import IncompatibleGoalError, NoPreferenceSignalError
 from goalbank.evaluate import SplitResult
@@ -271,6 +272,10 @@ def tune(
     with RunPools(spec, cfg.envs, cfg.workers, cfg.pool) as ctx.pools:  # one pool per split for the run
         with timed("baseline"):
             report.baseline = cached_evaluation(ctx, run, "baseline", g0, "prompt" if start is None else start)
+        budget = episode_budget(cfg, len(report.baseline), sum(len(r.values) for r in report.baseline.values()),
+                                report.seconds["baseline"])
+        report.budget = budget.to_dict()
+        ctx.log(budget.line())
         first = g0
         if start is None:
             with timed("preflight"):

@@ -25,6 +25,7 @@ class TuneReport:
     tagged: str | None = None
     notes: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)  # wall time per phase (where a tune's time goes)
+    budget: dict[str, Any] = field(default_factory=dict)  # the episode budget and its time at the prompt's rate
 
     def comparison(self, split: str) -> list[dict[str, Any]]:
         """Each iteration against the prompt on paired seeds: mean, CI, paired difference."""
@@ -56,6 +57,7 @@ class TuneReport:
             "tagged": self.tagged,
             "notes": self.notes,
             "seconds": self.seconds,
+            "budget": self.budget,
             "iterations": self.iterations,
             "comparison": {
                 s: [
