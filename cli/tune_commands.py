@@ -189,10 +189,13 @@ def tune(
     where = {"run_dir": run_dir, "runs_root_dir": runs_root}
     if spec.ranking == "human":  # people rank the rollouts: goalbank.labelled
         return tune_labelled(spec, adapter, gb, cfg, labels, start, where, json_out)
-    err_console.print(
-        f"tuning [bold]{spec.name}[/] with {adapter.name} ({adapter.fingerprint[:19]}…), "
-        f"prompt {spec.prompt.get('text', spec.prompt.get('path'))!r}, bank {gb.location}"
-    )
+    from rich.markup import escape
+
+    # one short line per fact: at 80 columns a wrapped line would break the prompt in two
+    prompt = spec.prompt.get("text", spec.prompt.get("path"))
+    err_console.print(f"tuning [bold]{spec.name}[/] with {adapter.name} ({adapter.fingerprint[:19]}…)")
+    err_console.print(f"  prompt: {escape(repr(prompt))}", highlight=False)
+    err_console.print(f"  bank:   {escape(str(gb.location))}", highlight=False)
     from goalbank.algorithm import tune as run_tune
     from goalbank.progress import make_progress
 

@@ -45,6 +45,7 @@ def test_tune_end_to_end(tmp_path: Path) -> None:
     assert any(ln.startswith("rollouts") for ln in lines) and any(ln.startswith("eval") for ln in lines)
     assert "━" not in table.stderr  # no bar drawn for a reader that cannot redraw it
     assert "budget: at most 2 iterations" in table.stderr  # said up front
+    assert "\n  prompt: 'head east'\n" in table.stderr  # the header never wraps the prompt in two
 
 
 def test_tune_bad_input(tmp_path: Path) -> None:
