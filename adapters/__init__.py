@@ -11,13 +11,18 @@ family's, never imports a heavy dependency.
 from typing import Any
 
 
-def load(family: str, **options: Any) -> Any:
-    """The policy adapter of `family` ("babyai", "groot", ...), built exactly as `goalbank`
-    builds it; `options` are what `-O key=value` passes on the command line (e.g.
-    `checkpoint=...`, `device="cuda"`). Imports the family's dependencies only now."""
+def load(family: str, task: Any = None, **options: Any) -> Any:
+    """The policy adapter of `family` ("babyai", "groot", ...), built as `goalbank` builds it;
+    `options` are what `-O key=value` passes on the command line (e.g. `checkpoint=...`,
+    `device="cuda"`), `task` a task name or spec for families whose build depends on it.
+    A missing extra is a clear error naming what to install; dependencies load only now."""
     from goalbank.registry import get_family
+    from goalbank.tasks import load_task
 
-    return get_family(family).build_adapter(None, options)
+    fam = get_family(family)
+    fam.require()
+    spec = load_task(task) if isinstance(task, str) else task
+    return fam.build_adapter(spec, options)
 
 
 __all__ = ["load"]

@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from goalbank.cli.common import BankOption, JsonOption, console, err_console, open_bank, print_json
 from rich.table import Table
 
 
-def _fmt(e) -> str:  # Estimate
+def _fmt(e: Any) -> str:
+    """An Estimate as `mean [lo, hi]`."""
     return f"{e.mean:.3f} [{e.lo:.3f}, {e.hi:.3f}]"
 
 
-def _diff(d) -> str:  # Estimate of a difference
+def _diff(d: Any) -> str:
+    """A paired difference as `+mean [+lo, +hi]`, or `-` when there is none."""
     return f"{d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]" if d else "-"
 
 
@@ -32,7 +34,8 @@ def eval_columns(baseline: bool, canonical: bool, wide: bool) -> list[str]:
     return ["task", "split", "score", "Δ vs prompt" if baseline else "Δ vs recorded", "verdict"]
 
 
-def split_cells(r, s) -> dict[str, str]:
+def split_cells(r: Any, s: Any) -> dict[str, str]:
+    """Every column's cell for one task's split (the table picks the columns it shows)."""
     style = {"ok": "green", "improved": "blue", "regressed": "bold red", "unrecorded": "yellow"}
     rec = s.recorded
     mark = "" if s.comparison in ("paired", "") else " *"
@@ -40,7 +43,7 @@ def split_cells(r, s) -> dict[str, str]:
         "task": r.task, "split": s.split, "ref": r.ref, "score": _fmt(s.estimate),
         "recorded": f"{rec['mean']:.3f} (n={rec.get('n', '?')})" if rec else "-",
         "Δ vs recorded": (_diff(s.diff) if s.diff else "CIs only") + mark if rec else "-",
-        "changed": f"{s.changed_episodes}/{s.estimate.n}" if s.changed_episodes is not None else "-",
+        "changed": f"{s.changed_episodes}/{s.paired_episodes or s.estimate.n}" if s.changed_episodes is not None else "-",
         "verdict": f"[{style.get(s.verdict, 'white')}]{s.verdict}[/]" + mark,
         "prompt": _fmt(s.baseline) if s.baseline else "-",
         "Δ vs prompt": _diff(s.baseline_diff),
@@ -50,7 +53,8 @@ def split_cells(r, s) -> dict[str, str]:
     }
 
 
-def eval_table(results, wide: bool = False) -> Table:
+def eval_table(results: list[Any], wide: bool = False) -> Table:
+    """The 80-column table (or every column with `wide`); "paired seeds" only when true of every row."""
     splits = [s for r in results for s in r.splits]
     baseline = any(s.baseline is not None for s in splits)
     canonical = any(s.canonical is not None for s in splits)
@@ -71,16 +75,21 @@ def eval_table(results, wide: bool = False) -> Table:
     return table
 
 
-def eval_notes(results, wide: bool) -> list[str]:
+def eval_notes(results: list[Any], wide: bool) -> list[str]:
     """What the table cannot say in a cell: errors, partial pairing, the canonical phrase."""
+    from rich.markup import escape
+
     notes = []
     for r in results:
         if r.status != "ok":
-            notes.append(f"[bold red]{r.task}:[/] {r.error}" + (f" [yellow]hint:[/] {r.hint}" if r.hint else ""))
+            notes.append(f"[bold red]{escape(r.task)}:[/] {escape(r.error or '')}"
+                         + (f" [yellow]hint:[/] {escape(r.hint)}" if r.hint else ""))
         for s in r.splits:
             if s.comparison not in ("paired", ""):
+                n = (s.recorded or {}).get("n", "?")
                 how = ("recorded without per-episode values: CIs compared, not paired seeds"
-                       if s.comparison == "ci-overlap" else s.comparison + " episodes (the same seeds)")
+                       if s.comparison == "ci-overlap"
+                       else f"paired on the first {s.paired_episodes} of {n} recorded episodes (the same seeds)")
                 notes.append(f"* {r.task} {s.split}: {how}")
             if s.canonical is not None and not wide:
                 notes.append(f"{r.task} {s.split}: canonical phrase {_fmt(s.canonical)}, "

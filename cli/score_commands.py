@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from goalbank.cli.common import JsonOption, console, err_console, print_json
@@ -11,18 +11,22 @@ from goalbank.cli.task_commands import TasksDirOption
 from rich.table import Table
 
 
-def _ci(e) -> str:  # Estimate
+def _ci(e: Any) -> str:
+    """An Estimate as `mean [lo, hi]`, kept on one line by the table."""
     return f"{e.mean:.3f} [{e.lo:.3f}, {e.hi:.3f}]"
 
 
-def score_table(scores, episodes: int) -> Table:
+def score_table(scores: list[Any], episodes: int) -> Table:
+    """One row per phrase and split; numbers never wrap, the phrase folds."""
+    from rich.markup import escape
+
     table = Table(title=f"goalbank score ({episodes} paired held-out episodes per split, 95% CI)")
     table.add_column("phrase", overflow="fold")
     for col in ("split", "score", "Δ vs prompt", "rel."):
         table.add_column(col, no_wrap=True)  # a number is never split across lines
     for s in scores:
         d = s.diff_vs_prompt
-        phrase = f"{s.text} [dim]({s.label})[/]" if s.label != "phrase" else s.text
+        phrase = f"{escape(s.text)} [dim]({s.label})[/]" if s.label != "phrase" else escape(s.text)
         table.add_row(phrase, s.split, _ci(s.estimate), f"{d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]" if d else "-",
                       f"{100 * s.relative:+.0f}%" if s.relative is not None else "-")
     return table
@@ -59,6 +63,9 @@ def score(
 
     if episodes is not None and episodes <= 0:
         raise GoalbankError(f"--episodes must be positive, got {episodes}", hint="e.g. --episodes 500")
+    if envs < 1 or workers < 0:
+        raise GoalbankError(f"--envs must be at least 1 and --workers at least 0 (got {envs}, {workers})",
+                            hint="e.g. --envs 64 --workers 0")
     spec = with_family(load_task(task, tasks_dir), adapter_name)
     family = get_family(spec.family)
     family.check_ready(spec)
@@ -68,6 +75,8 @@ def score(
     with make_progress(err_console) as progress:
         scores = score_phrases(spec, adapter, todo, n, envs=envs, workers=workers, progress=progress)
     png = plot_scores(scores, plot, spec.name) if plot else None
+    if plot and png is None:
+        err_console.print("[yellow]no plot written: matplotlib is not installed (pip install goalbank[demo])[/]")
     if json_out:
         return print_json({"task": spec.name, "episodes": n, "scores": [s.to_dict() for s in scores],
                            "plot": str(png) if png else None})

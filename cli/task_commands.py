@@ -177,7 +177,7 @@ def _print_adapters_table(rows: list[dict[str, Any]]) -> None:
 def tasks(
     tasks_dir: TasksDirOption = None,
     family: Annotated[str | None, typer.Option("--family", help="Only tasks this adapter family runs.")] = None,
-    ready: Annotated[bool, typer.Option("--ready", help="Only tasks that can run on this machine.")] = False,
+    ready: Annotated[bool, typer.Option("--ready", help="Only tasks that can run on this machine (with their own adapter).")] = False,
     wide: Annotated[bool, typer.Option("--wide", help="Also show metric, prompt and needs.")] = False,
     json_out: JsonOption = False,
 ) -> None:

@@ -20,7 +20,7 @@ def quiet_simulator_import() -> Iterator[None]:
     minigrid and gym-pusht) prints it on import, which is noise for every user of the Python
     API and not ours to fix. Only that warning is silenced, only during the import."""
     with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="pkg_resources is deprecated", category=UserWarning)
+        warnings.filterwarnings("ignore", message="pkg_resources is deprecated")  # its category varies by setuptools
         yield
 
 

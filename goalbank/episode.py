@@ -4,7 +4,8 @@ The goal's metadata records its whole task spec and the adapter options it was t
 nothing has to be re-typed: `run_episode("pickup_yellow_key@prod")` rebuilds the policy, checks
 the goal against it (adapter, fingerprint, shape, and signatures with `trusted_keys`), builds the
 task's environment for the split and plays one episode. Episode `index` of a split is the very
-episode `goalbank eval` scored at that position (same seed, same action-sampling salt).
+episode `goalbank eval` scored at that position (same seed, same action-sampling salt; on the
+same device and dtype, since sampled actions depend on the logits' last bits).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
+from goalbank.bank.signing import TrustedKeys
 from goalbank.bank.store import GoalBank
 from goalbank.errors import GoalbankError
 from goalbank.protocol import PolicyAdapter, Trajectory
@@ -33,14 +35,16 @@ class Episode:
 
 
 def load_policy(ref: str, bank: GoalBank | str | os.PathLike[str] | None = None,
-                adapter_options: dict[str, Any] | None = None) -> PolicyAdapter:
+                adapter_options: dict[str, Any] | None = None, *, allow_mismatch: bool = False) -> PolicyAdapter:
     """The policy `ref`'s goal was tuned for, rebuilt from the options recorded with it (plus
-    `adapter_options`, e.g. `{"device": "cuda"}`); raises if its environment cannot run here."""
+    `adapter_options`, e.g. `{"device": "cuda"}`). Raises if its environment cannot run here, or
+    if the rebuilt policy is not the one the goal was tuned for (other weights in the options)
+    unless `allow_mismatch`."""
     from goalbank.evaluate import checked_adapter, recorded_spec
 
     gb = bank if isinstance(bank, GoalBank) else GoalBank(bank)
     record = gb.get(ref)
-    return checked_adapter(record, recorded_spec(record.meta), adapter_options or {}, {}, allow_mismatch=True)
+    return checked_adapter(record, recorded_spec(record.meta), adapter_options or {}, {}, allow_mismatch)
 
 
 def run_episode(
@@ -52,7 +56,7 @@ def run_episode(
     policy: PolicyAdapter | None = None,
     adapter_options: dict[str, Any] | None = None,
     allow_mismatch: bool = False,
-    trusted_keys: Iterable[str | os.PathLike[str]] | Any = None,
+    trusted_keys: Iterable[str | os.PathLike[str]] | TrustedKeys | None = None,
 ) -> Episode:
     """Play episode `index` of `split` (a held-out split, or "train") with `ref`'s goal.
 
@@ -74,7 +78,7 @@ def run_episode(
     if not 0 <= index < seeds.count:
         raise GoalbankError(f"episode index {index} is outside split {split!r} ({seeds.count} seeds)",
                             hint=f"use an index from 0 to {seeds.count - 1}")
-    adapter = policy or load_policy(record.ref, gb, adapter_options)
+    adapter = policy or load_policy(record.ref, gb, adapter_options, allow_mismatch=allow_mismatch)
     goal, _ = load(record.ref, gb, adapter, allow_mismatch=allow_mismatch, trusted_keys=trusted_keys)
     seed = seeds.seeds(index + 1)[index]
     pool = make_pool(env_factory(spec, split, adapter), 1)

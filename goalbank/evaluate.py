@@ -173,7 +173,8 @@ class SplitVerdict:
     diff: Estimate | None = None
     p: float | None = None
     changed_episodes: int | None = None
-    comparison: str = ""  # "paired" | "ci-overlap" | ""
+    comparison: str = ""  # "paired" | "paired-prefix" (the first `paired_episodes`) | "ci-overlap" | ""
+    paired_episodes: int | None = None
     baseline: Estimate | None = None
     baseline_diff: Estimate | None = None
     relative_improvement: float | None = None
@@ -191,6 +192,7 @@ class SplitVerdict:
             "p": self.p,
             "changed_episodes": self.changed_episodes,
             "comparison": self.comparison,
+            "paired_episodes": self.paired_episodes,
             "baseline": self.baseline.to_dict() if self.baseline else None,
             "diff_vs_baseline": self.baseline_diff.to_dict() if self.baseline_diff else None,
             "relative_improvement": self.relative_improvement,
@@ -248,7 +250,8 @@ def compare(new: np.ndarray, estimate: Estimate, recorded: dict[str, Any] | None
         return {
             "verdict": verdict,
             "changed_episodes": changed,
-            "comparison": "paired" if n_old == n_new else f"paired on the first {k} of {n_old} recorded",
+            "comparison": "paired" if n_old == n_new else "paired-prefix",
+            "paired_episodes": k,
             "diff": diff,
             "p": 1.0 if changed == 0 else paired_test(new, old),
         }

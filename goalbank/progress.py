@@ -38,7 +38,7 @@ class PlainProgress(Progress):
         super().update(task_id, **kwargs)
         if task_id in self.reported:
             return
-        task = self._tasks[task_id]
+        task = next(t for t in self.tasks if t.id == task_id)  # rich's public, locked copy
         done = task.total is not None and task.completed >= task.total
         now = self.get_time()
         since = self.last_line.get(task_id, task.start_time if task.start_time is not None else now)
@@ -93,7 +93,5 @@ def bar(progress: Progress | None, description: str, total: int) -> Iterator[Cal
     def advance(k: int = 1, note: str | None = None) -> None:
         progress.update(tid, advance=k, **({"note": note} if note is not None else {}))
 
-    try:
-        yield advance
-    finally:
-        progress.update(tid, completed=progress.tasks[[t.id for t in progress.tasks].index(tid)].total)
+    yield advance  # a phase that raised is left where it stopped, not shown as complete
+    progress.update(tid, completed=progress.tasks[[t.id for t in progress.tasks].index(tid)].total)

@@ -160,8 +160,12 @@ def test_distinct_frames_give_the_padded_batch_log_probs_and_goal_gradient(adapt
     (adapter.log_probs(batch, g1, feats) * batch.mask).sum().backward()
     padded(g2).backward()
     assert torch.allclose(g1.grad, g2.grad, rtol=1e-4, atol=1e-5)
-    per_row = goal.expand(len(batch.ids), -1)  # one goal per row takes the other path
-    assert torch.allclose(adapter.log_probs(batch, per_row, feats), adapter.log_probs(batch, goal, feats), atol=1e-5)
+    # one goal per row takes the other path: each row must get its own goal, not a neighbour's
+    goals = torch.stack([goal * (1.0 - 0.1 * i) + 0.05 * i * torch.roll(goal, i) for i in range(len(batch.ids))])
+    per_row = adapter.log_probs(batch, goals, feats)
+    for i in range(len(batch.ids)):
+        assert torch.allclose(per_row[i], adapter.log_probs(batch, goals[i], feats)[i], atol=1e-5), i
+    assert not torch.allclose(per_row[0], adapter.log_probs(batch, goals[5], feats)[0], atol=1e-5)
 
 
 def test_tuning_gives_gradients_to_the_goal_only(adapter: BabyAIAdapter, rollouts) -> None:

@@ -74,7 +74,7 @@ def test_fewer_episodes_than_recorded_still_pair_on_the_first_seeds(tuned: GoalB
     (full,) = evaluate_bank(tuned, alias=None)
     (part,) = evaluate_bank(tuned, alias=None, episodes=80, baseline=True)
     for a, b in zip(full.splits, part.splits, strict=True):
-        assert b.comparison == "paired on the first 80 of 200 recorded" and b.changed_episodes == 0
+        assert b.comparison == "paired-prefix" and b.paired_episodes == 80 and b.changed_episodes == 0
         assert b.verdict == "ok" and b.diff.n == 80 and a.comparison == "paired"
         assert b.canonical is not None and b.canonical_diff.n == 80  # the canonical phrase "right", same seeds
 
@@ -95,7 +95,7 @@ def test_eval_table_at_80_columns_splits_no_number_and_says_what_is_paired(tuned
     for s in results[0].splits:
         e, d = s.estimate, s.baseline_diff
         assert f"{e.mean:.3f} [{e.lo:.3f}, {e.hi:.3f}]" in text and f"{d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]" in text
-    assert "paired seeds" not in text.splitlines()[0] and "paired on the first 80 of 200 recorded" in text
+    assert "paired seeds" not in text.splitlines()[0] and "paired on the first 80 of 200 recorded episodes" in text
     assert "canonical phrase" in text
 
 

@@ -6,6 +6,7 @@ import json
 import os
 from pathlib import Path
 
+import pytest
 from goalbank.cli.score_commands import score_table
 from rich.console import Console
 
@@ -17,6 +18,7 @@ from tests.conftest import run_cli
 
 
 def test_score_pairs_every_phrase_with_the_prompt_on_the_tune_seeds(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")  # for --plot
     r = run_cli("score", "toy_right", "go right", "head west", "--episodes", "150", "--json",
                 "--plot", str(tmp_path / "s.png"), bank=tmp_path / "bank")
     assert r.returncode == 0, r.stderr
@@ -41,7 +43,8 @@ def test_score_choices_and_bad_input() -> None:
     assert phrases_to_score(spec, [], canonical=False) == [("prompt", "fetch the golden key")]
     both = phrases_to_score(spec, ["pick up the yellow key", "x"], paraphrases=True)
     assert [label for label, _ in both] == ["prompt", "canonical", "paraphrase", "paraphrase", "phrase"]  # no repeats
-    for args, words in ((["--episodes", "0"], "--episodes must be positive"), ([], "unknown task")):
+    for args, words in ((["--episodes", "0"], "--episodes must be positive"), ([], "unknown task"),
+                        (["--envs", "0"], "--envs must be at least 1")):
         task = "toy_right" if args else "no_such_task"
         r = run_cli("score", task, *args)
         assert r.returncode != 0 and words in r.stderr and "Traceback" not in r.stderr and not r.stdout
@@ -50,10 +53,12 @@ def test_score_choices_and_bad_input() -> None:
 def test_score_table_fits_80_columns_without_splitting_a_number() -> None:
     spec = load_task("toy_right")
     adapter = get_family("toy").build_adapter(spec)
-    scores = score_phrases(spec, adapter, phrases_to_score(spec, ["a much longer phrasing " * 3]), 40, envs=8)
+    texts = ["a much longer phrasing " * 3, "go [/] right [red]"]  # markup in a phrase is text, not style
+    scores = score_phrases(spec, adapter, phrases_to_score(spec, texts), 40, envs=8)
     console = Console(width=80, record=True, file=open(os.devnull, "w"))  # noqa: SIM115 (closed with the console)
     console.print(score_table(scores, 40))
     text = console.export_text()
     assert all(len(line) <= 80 for line in text.splitlines())
     for s in scores:  # each CI whole on one line
         assert f"{s.estimate.mean:.3f} [{s.estimate.lo:.3f}, {s.estimate.hi:.3f}]" in text
+    assert "go [/]" in text and "[red]" in text  # printed, not parsed (the column may fold it)

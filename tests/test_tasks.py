@@ -182,8 +182,10 @@ def test_env_options_page_lists_every_key_of_every_schema(tmp_path: Path) -> Non
     for schema in (babyai_options.OPTIONS, toy_options.OPTIONS):
         for key, option in schema.items():
             assert f"| `{key}` | {option.describe()} |" in page, key
-    for key, (_, _, meaning) in lerobot_spec.OPTIONS.items():
-        assert f"| `{key}` |" in page and meaning in page, key
+    for key, (typ, suites, meaning) in lerobot_spec.OPTIONS.items():
+        (row,) = [line for line in page.splitlines() if line.startswith(f"| `{key}` |")]
+        which = "all" if suites == lerobot_spec.SUITES else "LIBERO" if suites == lerobot_spec.LIBERO_SUITES else suites[0]
+        assert f"| {typ.__name__} | {which}" in row and meaning in row, key
     bad = _write(tmp_path, BABYAI.format(name="crowded", room=8, dists=30), name="crowded")
     with pytest.raises(TaskSpecError, match="num_dists") as e:
         load_task_file(bad)
