@@ -32,13 +32,16 @@ def parse_options(items: list[str] | None) -> dict[str, Any]:
 
 
 def summary_table(report: Any) -> Table:
-    """Prompt and each iteration, per split: score, paired difference to the prompt, version.
+    """Prompt and each iteration, per split: score and paired difference to the prompt, with
+    their CIs, and the version, in 80 columns (numbers never wrap; p-values are in --json).
 
     An iteration that kept its reference goal shows its outcome instead of a version; earlier
-    iterations are evaluated on fewer episodes (the `n` column) than the final one."""
-    table = Table(title=f"PGT on {report.task}: before / after (95% CI, paired seeds)")
-    for col in ("split", "stage", "n", "score", "95% CI", "vs prompt", "diff 95% CI", "p", "version"):
-        table.add_column(col)
+    iterations are evaluated on fewer episodes than the final one (`summary_notes`)."""
+    from rich import box
+
+    table = Table(title=f"PGT on {report.task}: before / after (95% CI, paired seeds)", box=box.SIMPLE_HEAD)
+    for col in ("split", "stage", "score", "vs prompt", "version"):
+        table.add_column(col, no_wrap=col != "version")
     versions = [
         f"v{report.prompt_version}" if report.prompt_version else "-",
         *[f"v{it['version']}" if it.get("version") else it.get("outcome", "-") for it in report.iterations],
@@ -49,15 +52,23 @@ def summary_table(report: Any) -> Table:
             table.add_row(
                 split,
                 row["stage"],
-                str(row.get("episodes", e.n)),
-                f"{e.mean:.3f}",
-                f"[{e.lo:.3f}, {e.hi:.3f}]",
-                "-" if d is None else f"{d.mean:+.3f}",
-                "-" if d is None else f"[{d.lo:+.3f}, {d.hi:+.3f}]",
-                "-" if row["p"] is None else f"{row['p']:.2g}",
+                f"{e.mean:.3f} [{e.lo:.3f}, {e.hi:.3f}]",
+                "-" if d is None else f"{d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]",
                 version,
             )
     return table
+
+
+def summary_notes(report: Any) -> list[str]:
+    """How many episodes each row rests on (the table has no room for an n column)."""
+    notes = []
+    for split in report.baseline:
+        counts: dict[int, list[str]] = {}
+        for row in report.comparison(split):
+            counts.setdefault(int(row.get("episodes", row["estimate"].n)), []).append(row["stage"])
+        parts = [f"{', '.join(stages)}: {n:,}" for n, stages in counts.items()]
+        notes.append(f"{split} episodes per row: " + "; ".join(parts))
+    return notes
 
 
 TaskOption = Annotated[
@@ -235,10 +246,14 @@ def print_report(report: Any, plot: Path | None, json_out: bool) -> None:
     if json_out:
         return print_json({**report.to_dict(), "plot": str(png) if png else None})
     console.print(summary_table(report))
+    for line in summary_notes(report):
+        console.print(line, highlight=False)
     for note in report.notes:
         if not note.startswith("pre-flight:"):  # printed once, when the run began
             console.print(f"[yellow]note:[/] {note}")
-    console.print(f"run: {report.run_dir}" + (f"   figure: {png}" if png else ""))
+    console.print(f"run:    {report.run_dir}", highlight=False, soft_wrap=True)
+    if png:
+        console.print(f"figure: {png}", highlight=False, soft_wrap=True)
     return None
 
 

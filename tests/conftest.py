@@ -42,7 +42,7 @@ def put_goal(bank: GoalBank, task: str = "obsidian", dim: int = 512, seed: int =
 
 def run_cli(*args: str, bank: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
     """Run the real `goalbank` command in a fresh process."""
-    e = dict(os.environ, COLUMNS="200", NO_COLOR="1", **(env or {}))
+    e = {**os.environ, "COLUMNS": "200", "NO_COLOR": "1", **(env or {})}
     if bank is not None:
         e["GOALBANK_HOME"] = str(bank)
     return subprocess.run(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 from goalbank.bank.store import GoalBank
@@ -38,7 +39,7 @@ def test_tune_end_to_end(tmp_path: Path) -> None:
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and Path(out["plot"]).exists()
     bank = GoalBank(tmp_path / "b")
     assert bank.versions("toy_right")[0] == 1 and bank.verify().ok
-    table = run_cli("tune", "toy_right", *SMALL, "--seed", "1", bank=tmp_path / "b")
+    table = run_cli("tune", "toy_right", *SMALL, "--seed", "1", bank=tmp_path / "b", env={"COLUMNS": "80"})
     assert table.returncode == 0 and "before / after" in table.stdout and "iter 1" in table.stdout
     # stderr is a pipe here, not a terminal: plain progress lines, each phase with done/total
     lines = [ln for ln in table.stderr.splitlines() if "(100%)" in ln]
@@ -46,6 +47,9 @@ def test_tune_end_to_end(tmp_path: Path) -> None:
     assert "━" not in table.stderr  # no bar drawn for a reader that cannot redraw it
     assert "budget: at most 2 iterations" in table.stderr  # said up front
     assert "\n  prompt: 'head east'\n" in table.stderr  # the header never wraps the prompt in two
+    rows = [line for line in table.stdout.splitlines() if re.match(r"\s+(id|ood)\s+(prompt|iter \d+)\s", line)]
+    assert all(len(line) <= 80 for line in table.stdout.splitlines() if not line.startswith(("run:", "figure:")))
+    assert len(rows) == 6 and all(re.search(r"\d\.\d{3} \[\d\.\d{3}, \d\.\d{3}\]", r) for r in rows)  # CIs whole
 
 
 def test_tune_bad_input(tmp_path: Path) -> None:
