@@ -179,8 +179,12 @@ def bench_babyai(n: int, repeat: int) -> dict[str, Any]:
     policy = adapter.policy
     actions = batch.actions["action"].long().unsqueeze(-1)
 
-    def goal_dependent(feats: Any, g: torch.Tensor) -> torch.Tensor:
-        spatial, d = feats  # what log_probs runs after the cache: fuse (FiLM, conv2, fc), GRU, head
+    with torch.no_grad():  # the encoder's output at every padded step: the reference path's input
+        spatial, d = policy.encode(batch.obs["image"], batch.obs["direction"])
+
+    def goal_dependent(_feats: Any, g: torch.Tensor) -> torch.Tensor:
+        # the goal-dependent modules on every padded step: fuse (FiLM, conv2, fc), GRU, head (the
+        # shipped log_probs runs the per-frame ones once per distinct real frame instead)
         logits = policy.head(policy.gru(policy.fuse(spatial, d, g))[0], g)
         return torch.log_softmax(logits, -1).gather(-1, actions).squeeze(-1)
 

@@ -32,6 +32,7 @@ from torch import nn
 from goalbank.envs import env_factory
 from goalbank.logprobs import TrajectoryLogProbs
 from goalbank.pools import make_pool
+from goalbank.protocol import TrajectoryBatch
 from goalbank.registry import get_family
 from goalbank.rollout import collect
 from goalbank.tasks import load_task
@@ -50,9 +51,15 @@ def median_seconds(run: Callable[[torch.Tensor], torch.Tensor], goal0: torch.Ten
     return statistics.median(times)
 
 
+def padded_features(policy: nn.Module, chunks: list) -> list[tuple[TrajectoryBatch, torch.Tensor, torch.Tensor]]:
+    """Each chunk's encoder output at every padded step (what the padded path consumed)."""
+    with torch.no_grad():
+        return [(batch, *policy.encode(batch.obs["image"], batch.obs["direction"])) for _, batch, _ in chunks]
+
+
 def padded_epoch(policy: nn.Module, chunks: list, goal: torch.Tensor) -> torch.Tensor:
     total = goal.new_zeros(())
-    for _, batch, (spatial, d) in chunks:
+    for batch, spatial, d in chunks:
         logits = policy.sequence_logits(spatial, d, goal)
         logp = torch.log_softmax(logits, -1).gather(-1, batch.actions["action"].long().unsqueeze(-1)).squeeze(-1)
         total = total + (logp * batch.mask).sum()
@@ -60,12 +67,13 @@ def padded_epoch(policy: nn.Module, chunks: list, goal: torch.Tensor) -> torch.T
 
 
 def floor_inputs(chunks: list) -> tuple[torch.Tensor, ...]:
-    """Every real frame of every chunk, flat, plus what packs them into one sequence batch."""
+    """Every real frame of every chunk, flat, plus what packs them into one sequence batch (the
+    shipped features hold each distinct frame once: `index` maps the real frames back to them)."""
     spatial, d, actions, lengths = [], [], [], []
-    for _, batch, (s, dd) in chunks:
+    for _, batch, (s, dd, index) in chunks:
         m = batch.mask
-        spatial.append(s[m])
-        d.append(dd[m])
+        spatial.append(s[index])
+        d.append(dd[index])
         actions.append(batch.actions["action"][m].long())
         lengths.append(m.sum(1))
     return torch.cat(spatial), torch.cat(d), torch.cat(actions), torch.cat(lengths)
@@ -108,7 +116,8 @@ def main() -> None:
     # the floor and the shipped path compute the same number (up to float rounding)
     same = torch.allclose(lp(goal).sum(), floor_epoch(adapter.policy, flat, goal), rtol=1e-4)
     a = median_seconds(lambda g: lp(g).sum(), goal, args.repeat)
-    b = median_seconds(lambda g: padded_epoch(adapter.policy, lp.chunks, g), goal, args.repeat)
+    padded_chunks = padded_features(adapter.policy, lp.chunks)
+    b = median_seconds(lambda g: padded_epoch(adapter.policy, padded_chunks, g), goal, args.repeat)
     # the floor is the cheaper of a packed and a padded GRU over the flat real frames
     c = min(median_seconds(lambda g, packed=packed: floor_epoch(adapter.policy, flat, g, packed), goal, args.repeat)
             for packed in (False, True))
@@ -116,6 +125,9 @@ def main() -> None:
           f"{padded} in padded chunks ({frames / padded:.0%} real); {torch.get_num_threads()} thread(s)")
     print(f"shipped epoch (packed) {a * 1e3:.1f} ms | padded path {b * 1e3:.1f} ms | floor {c * 1e3:.1f} ms"
           f" | shipped and floor agree: {same}")
+    distinct = sum(f[0].shape[0] for _, _, f in lp.chunks)
+    print(f"distinct frames (per chunk): {distinct} of {frames} real ({frames / distinct:.2f}x fewer through the "
+          "goal-dependent per-frame layers; the floor counts every real frame)")
     print(f"T2 shipped / floor = {a / c:.2f} (target <= {TARGET}); before (padded) / floor = {b / c:.2f}")
 
 
