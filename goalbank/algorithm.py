@@ -270,7 +270,7 @@ def tune(
     report = TuneReport(task=spec.name, adapter=adapter.name, run_dir=str(run.path))
     timed = phase_timer(report.seconds)
     with RunPools(spec, cfg.envs, cfg.workers, cfg.pool) as ctx.pools:  # one pool per split for the run
-        measured = run.read("baseline.json") is None  # a re-run reads it back: no rate to measure
+        measured = not run.has("baseline.json")  # a re-run reads it back: no rate to measure
         with timed("baseline"):
             report.baseline = cached_evaluation(ctx, run, "baseline", g0, "prompt" if start is None else start)
         budget = episode_budget(cfg, len(report.baseline), ValidationScores(ctx).episodes,

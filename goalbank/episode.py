@@ -40,10 +40,14 @@ def load_policy(ref: str, bank: GoalBank | str | os.PathLike[str] | None = None,
     `adapter_options`, e.g. `{"device": "cuda"}`). Raises if its environment cannot run here, or
     if the rebuilt policy is not the one the goal was tuned for (other weights in the options)
     unless `allow_mismatch`."""
+    gb = bank if isinstance(bank, GoalBank) else GoalBank(bank)
+    return policy_of(gb.get(ref), adapter_options, allow_mismatch)
+
+
+def policy_of(record: Any, adapter_options: dict[str, Any] | None, allow_mismatch: bool) -> PolicyAdapter:
+    """`load_policy` for a record already read (so a caller holding one reads the bank once)."""
     from goalbank.evaluate import checked_adapter, recorded_spec
 
-    gb = bank if isinstance(bank, GoalBank) else GoalBank(bank)
-    record = gb.get(ref)
     return checked_adapter(record, recorded_spec(record.meta), adapter_options or {}, {}, allow_mismatch)
 
 
@@ -78,7 +82,7 @@ def run_episode(
     if not 0 <= index < seeds.count:
         raise GoalbankError(f"episode index {index} is outside split {split!r} ({seeds.count} seeds)",
                             hint=f"use an index from 0 to {seeds.count - 1}")
-    adapter = policy or load_policy(record.ref, gb, adapter_options, allow_mismatch=allow_mismatch)
+    adapter = policy or policy_of(record, adapter_options, allow_mismatch)
     goal, _ = load(record.ref, gb, adapter, allow_mismatch=allow_mismatch, trusted_keys=trusted_keys)
     seed = seeds.seeds(index + 1)[index]
     pool = make_pool(env_factory(spec, split, adapter), 1)

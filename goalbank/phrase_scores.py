@@ -14,6 +14,7 @@ import numpy as np
 
 from goalbank.errors import TaskSpecError
 from goalbank.evaluate import evaluate_goal
+from goalbank.pools.run_pools import RunPools
 from goalbank.stats import Estimate, mean_ci, paired_diff_ci, paired_test, relative_improvement
 from goalbank.tasks import TaskSpec
 
@@ -58,11 +59,12 @@ def score_phrases(spec: TaskSpec, adapter: Any, phrases: list[tuple[str, str]], 
                   envs: int = 64, workers: int = 0, pool: str = "process", progress: Any = None) -> list[PhraseScore]:
     """Each phrase's goal on `episodes` held-out seeds of every eval split, paired with the prompt's."""
     values: dict[tuple[str, str], np.ndarray] = {}
-    for _, text in phrases:
-        goal = adapter.initial_goal({**spec.prompt, "text": text})
-        for split in spec.eval:
-            values[text, split] = evaluate_goal(adapter, spec, goal, split, episodes, envs=envs, workers=workers,
-                                                pool=pool, progress=progress, label=text).values
+    with RunPools(spec, envs, workers, pool) as pools:  # one pool per split for every phrase, as a tune keeps
+        for _, text in phrases:
+            goal = adapter.initial_goal({**spec.prompt, "text": text})
+            for split in spec.eval:
+                values[text, split] = evaluate_goal(adapter, spec, goal, split, episodes, envs=envs, workers=workers,
+                                                    pool=pool, progress=progress, label=text, pools=pools).values
     base_text = phrases[0][1]
     out = []
     for label, text in phrases:

@@ -10,6 +10,7 @@ import contextlib
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from rich import get_console
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -38,7 +39,8 @@ class PlainProgress(Progress):
         super().update(task_id, **kwargs)
         if task_id in self.reported:
             return
-        task = next(t for t in self.tasks if t.id == task_id)  # rich's public, locked copy
+        with self._lock:  # the base class's task table: O(1), where `self.tasks` copies every task
+            task = self._tasks[task_id]
         done = task.total is not None and task.completed >= task.total
         now = self.get_time()
         since = self.last_line.get(task_id, task.start_time if task.start_time is not None else now)
@@ -65,7 +67,7 @@ def plain_line(task: Any) -> str:
 
 def make_progress(console: Console | None = None, *, enabled: bool = True) -> Progress:
     """Rich bars on a terminal, plain periodic lines elsewhere (`enabled=False`: nothing)."""
-    console = console or Console(stderr=True)
+    console = console if console is not None else get_console()  # rich's default, as Progress uses
     if enabled and not console.is_terminal:
         return PlainProgress(console)
     return Progress(

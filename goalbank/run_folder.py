@@ -91,6 +91,10 @@ class RunFolder:
         p = self.path / name
         return read_json(p) if p.exists() else None
 
+    def has(self, name: str) -> bool:
+        """Whether an earlier run of these inputs already wrote `name` (without reading it)."""
+        return (self.path / name).exists()
+
     def write_tensor(self, name: str, tensor: torch.Tensor) -> None:
         atomic_write_bytes(self.path / f"{name}.safetensors", save_tensors({name: tensor.detach().cpu().contiguous()}))
 
