@@ -3,9 +3,12 @@
 In one process, on the shipped BabyAI policy and `pickup_blue_box`'s training envs:
 
   raw      64 minigrid envs stepped with random actions (no policy): the simulator's rate;
+  replay   the same pool replaying the actions `collect` chose, seed for seed: the simulator's
+           rate on exactly the episodes `collect` ran (resets included);
   collect  `goalbank.rollout.collect` with the policy at workers = 0 and its automatic thread
            policy and pipelining, on the same number of env slots;
-  before   the same collection as it ran before (one loop over the pool, torch's own threads);
+  before   the same collection as it ran before issue 13 (one loop over the pool, torch's own
+           threads, every view through the conv encoder: no rollout session);
 
 each measured idle and again while a CPU-bound process runs beside it (`--load`: one busy
 process per core but one, started by this script). Then the process pool: steps/s with 1 and
@@ -24,7 +27,7 @@ import argparse
 import multiprocessing as mp
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from typing import Any
 
 import numpy as np
@@ -64,6 +67,39 @@ def raw_rate(spec: Any, adapter: Any, envs: int, steps: int) -> float:
         pool.close()
 
 
+def replay_rate(spec: Any, adapter: Any, goal: torch.Tensor, envs: int, episodes: int) -> tuple[float, float]:
+    """(collect's steps/s, the pool's steps/s replaying collect's actions on the same seeds and
+    slot schedule): the second is the simulator alone on identical work."""
+    pool = make_pool(env_factory(spec, "train", adapter), envs)
+    seeds = list(range(episodes))
+    try:
+        t0 = time.perf_counter()
+        trajs, outcomes = collect(adapter, pool, goal, seeds, max_steps=spec.max_steps, scenario="train",
+                                  goal_ref="bench", salt="bench", record=True, keep_frames=True)
+        col = sum(o.length for o in outcomes) / (time.perf_counter() - t0)
+        actions = {t.seed: [int(a) for a in t.actions["action"]] for t in trajs}
+        queue, slot_seed, pos = list(reversed(seeds)), [None] * envs, [0] * envs
+        t0, steps = time.perf_counter(), 0
+        for i in range(min(envs, len(queue))):
+            slot_seed[i] = queue.pop()
+            pool.reset(i, slot_seed[i])
+        while any(s is not None for s in slot_seed):
+            pool.step([actions[s][pos[i]] if s is not None else None for i, s in enumerate(slot_seed)])
+            for i, s in enumerate(slot_seed):
+                if s is None:
+                    continue
+                pos[i] += 1
+                steps += 1
+                if pos[i] == len(actions[s]):
+                    slot_seed[i] = queue.pop() if queue else None
+                    if slot_seed[i] is not None:
+                        pos[i] = 0
+                        pool.reset(i, slot_seed[i])
+        return col, steps / (time.perf_counter() - t0)
+    finally:
+        pool.close()
+
+
 def collect_rate(spec: Any, adapter: Any, goal: torch.Tensor, envs: int, episodes: int, workers: int = 0,
                  pool: Any = None) -> float:
     own = pool is None
@@ -81,26 +117,36 @@ def collect_rate(spec: Any, adapter: Any, goal: torch.Tensor, envs: int, episode
 @contextmanager
 def as_before() -> Iterator[None]:
     """Collection as it was before issue 13: one loop over the whole pool, torch's own threads."""
+    from goalbank.adapters.babyai.adapter import BabyAIAdapter
+
     import goalbank.rollout as rollout
     from goalbank.threads import ThreadChooser
 
-    saved = rollout.pipelines, ThreadChooser.for_rollouts
+    saved = rollout.pipelines, ThreadChooser.for_rollouts, BabyAIAdapter.rollout_session
     rollout.pipelines = lambda *a: False
     ThreadChooser.for_rollouts = classmethod(lambda cls, workers: cls(candidates=(torch.get_num_threads(),)))
+    BabyAIAdapter.rollout_session = lambda self, goal: nullcontext()
     try:
         yield
     finally:
-        rollout.pipelines, ThreadChooser.for_rollouts = saved
+        rollout.pipelines, ThreadChooser.for_rollouts, BabyAIAdapter.rollout_session = saved
 
 
-def measure(spec: Any, adapter: Any, goal: torch.Tensor, args: argparse.Namespace) -> tuple[float, float, float]:
-    """(raw env rate, collect now, collect as before) in steps/s."""
+def measure(spec: Any, adapter: Any, goal: torch.Tensor, args: argparse.Namespace) -> dict[str, float]:
+    """Steps/s: raw (random actions), collect now, its replay, collect as before."""
     collect_rate(spec, adapter, goal, args.envs, args.envs)  # warm-up
-    c = collect_rate(spec, adapter, goal, args.envs, args.episodes)
+    rates = {"collect": collect_rate(spec, adapter, goal, args.envs, args.episodes)}
+    _, rates["replay"] = replay_rate(spec, adapter, goal, args.envs, args.episodes)
     with as_before():
-        b = collect_rate(spec, adapter, goal, args.envs, args.episodes)
-    r = raw_rate(spec, adapter, args.envs, args.episodes * spec.max_steps // 2)
-    return r, c, b
+        rates["before"] = collect_rate(spec, adapter, goal, args.envs, args.episodes)
+    rates["raw"] = raw_rate(spec, adapter, args.envs, args.episodes * spec.max_steps // 2)
+    return rates
+
+
+def report(label: str, r: dict[str, float], note: str = "") -> None:
+    print(f"{label}: raw {r['raw']:7.0f} steps/s  replay {r['replay']:7.0f}  collect {r['collect']:7.0f}  "
+          f"collect/raw = {r['collect'] / r['raw']:.2f}, collect/replay = {r['collect'] / r['replay']:.2f} "
+          f"(target >= 0.8{note}); before: {r['before']:.0f} steps/s = {r['before'] / r['raw']:.2f} of raw")
 
 
 def main() -> None:
@@ -114,9 +160,7 @@ def main() -> None:
     cores = usable_cores()
     print(f"{cores} usable cores, torch {torch.get_num_threads()} thread(s) before collection")
 
-    raw, col, old = measure(spec, adapter, goal, args)
-    print(f"idle:   raw {raw:7.0f} steps/s  collect {col:7.0f} steps/s  collect/raw = {col / raw:.2f} (target >= 0.8); "
-          f"before: {old:.0f} steps/s = {old / raw:.2f}")
+    report("idle  ", measure(spec, adapter, goal, args))
 
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
@@ -125,13 +169,12 @@ def main() -> None:
         p.start()
     try:
         time.sleep(1.0)
-        raw_l, col_l, old_l = measure(spec, adapter, goal, args)
+        loaded = measure(spec, adapter, goal, args)
     finally:
         stop.set()
         for p in neighbours:
             p.join(timeout=5)
-    print(f"loaded: raw {raw_l:7.0f} steps/s  collect {col_l:7.0f} steps/s  collect/raw = {col_l / raw_l:.2f} "
-          f"(target >= 0.8; {len(neighbours)} CPU-bound neighbour(s)); before: {old_l:.0f} steps/s = {old_l / raw_l:.2f}")
+    report("loaded", loaded, f"; {len(neighbours)} CPU-bound neighbour(s)")
 
     t0 = time.perf_counter()
     pool2 = make_pool(env_factory(spec, "train", adapter), args.envs, 2)

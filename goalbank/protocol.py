@@ -24,6 +24,7 @@ import hashlib
 import json
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
@@ -279,6 +280,11 @@ class PolicyAdapter(ABC):
     ) -> ActOutput:
         """Batched acting under no-grad. `obs[k]` is (B, ...). `generators` holds one RNG per
         env (sample), or None (deterministic, e.g. argmax)."""
+
+    def rollout_session(self, goal: torch.Tensor) -> AbstractContextManager[None]:
+        """A span (one `collect` call) in which the weights and `goal` stay fixed, so `act` may
+        reuse per-observation work it has done before. The default does nothing."""
+        return nullcontext()
 
     def reset_state(self, state: Any, index: int) -> Any:
         """Reset the recurrent state of env slot `index` when it starts a new episode.

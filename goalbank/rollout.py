@@ -241,7 +241,7 @@ def collect(
         if queue:
             runner.start(slot, queue.pop())
 
-    with restored_threads():
+    with restored_threads(), adapter.rollout_session(goal.detach()):
         runners = make_runners(adapter, pool, goal, req, len(queue))
         for r in runners:
             for slot in range(min(r.pool.num_envs, len(queue))):

@@ -168,6 +168,67 @@ def test_distinct_frames_give_the_padded_batch_log_probs_and_goal_gradient(adapt
     assert not torch.allclose(per_row[0], adapter.log_probs(batch, goals[5], feats)[0], atol=1e-5)
 
 
+def test_lookup_encoder_equals_the_conv_encoder(adapter: BabyAIAdapter, rollouts) -> None:
+    """Rollouts run conv1 as table sums; it must be the same function of the view."""
+    _, trajs = rollouts
+    image = torch.as_tensor(np.concatenate([t.obs["image"] for t in trajs[:20]]))
+    direction = torch.as_tensor(np.concatenate([t.obs["direction"] for t in trajs[:20]]))
+    image[0, 0, 0] = torch.tensor([10, 5, 2])  # the largest kind, in a corner next to the padding
+    spatial, d = adapter.policy.encode(image, direction)
+    spatial_l, d_l = adapter.policy.lookup_encoder()(image, direction)
+    assert torch.allclose(spatial, spatial_l, atol=1e-5) and torch.equal(d, d_l)
+    # a wrapped layer (a LoRA conv, say) computes something else: no table then
+    from goalbank.adapters.babyai.modeling_babyai import BabyAIPolicy
+
+    wrapped = BabyAIPolicy(adapter.cfg)
+    wrapped.conv1 = torch.nn.Sequential(wrapped.conv1)
+    assert wrapped.lookup_encoder() is None
+
+
+def test_view_memo_computes_each_unseen_view_once_and_stays_bounded() -> None:
+    from goalbank.adapters.babyai.view_memo import ViewMemo
+
+    computed: list[int] = []
+
+    def compute(image: np.ndarray, direction: np.ndarray) -> torch.Tensor:
+        computed.append(len(image))
+        return torch.as_tensor(image.reshape(len(image), -1)[:, :2].astype(np.float32)) + torch.as_tensor(direction)[:, None]
+
+    memo = ViewMemo(torch.zeros(3), max_views=3)
+    views = np.arange(4 * 147, dtype=np.uint8).reshape(4, 7, 7, 3)
+    dirs = np.array([0, 1, 2, 3])
+    first = memo.features(views[:2], dirs[:2], compute)
+    again = memo.features(views[[1, 0, 1]], dirs[[1, 0, 1]], compute)
+    assert computed == [2] and torch.equal(again, first[[1, 0, 1]]) and memo.hits == 3
+    memo.features(views[2:], dirs[2:], compute)  # 2 + 2 > 3 views: the memo starts again
+    assert computed == [2, 2] and len(memo.rows) == 2
+
+
+def test_rollout_session_reuses_views_and_acts_as_without_it(adapter: BabyAIAdapter, rollouts) -> None:
+    """Inside a session each distinct view's features are computed once; the logits and the
+    recurrent state must match a step that computes everything."""
+    goal, trajs = rollouts
+    slots = trajs[:8]
+    steps = min(t.length for t in slots)
+    state_a = state_b = adapter.initial_state(len(slots))
+    with adapter.rollout_session(goal):
+        memo = adapter.view_memo
+        for k in range(steps):
+            obs = {key: np.stack([t.obs[key][k] for t in slots]) for key in ("image", "direction")}
+            with torch.no_grad():
+                out_a = adapter.act(obs, state_a, goal, None)
+            state_a = out_a.state
+            with torch.no_grad():
+                logits, state_b = adapter.policy.step(torch.as_tensor(obs["image"]), torch.as_tensor(obs["direction"]),
+                                                      state_b, goal)
+            assert torch.allclose(state_a, state_b, atol=1e-5), k
+            assert np.array_equal(out_a.actions["action"], logits.argmax(-1).numpy()), k
+        assert memo.hits > 0 and memo.hits + memo.misses == steps * len(slots)
+        with pytest.raises(ValueError, match="goal changed"):
+            adapter.act(obs, state_a, goal + 1.0, None)
+    assert adapter.view_memo is None  # nothing outlives the session
+
+
 def test_tuning_gives_gradients_to_the_goal_only(adapter: BabyAIAdapter, rollouts) -> None:
     goal, trajs = rollouts
     pairs = select_success([t.success for t in trajs], 20, seed=0)

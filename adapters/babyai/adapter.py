@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -11,6 +12,7 @@ import numpy as np
 import torch
 from goalbank.adapters.babyai.configuration_babyai import BabyAIPolicyConfig
 from goalbank.adapters.babyai.modeling_babyai import BabyAIPolicy
+from goalbank.adapters.babyai.view_memo import ViewMemo
 from safetensors import safe_open
 from safetensors.torch import load_file
 
@@ -73,6 +75,9 @@ class BabyAIAdapter(PolicyAdapter):
         "checkpoint_select": "validation",
         "checkpoints": 3,
     }
+
+    #: set inside `rollout_session` only: act keeps no state between sessions
+    view_memo: ViewMemo | None = None
 
     def __init__(self, weights: str | Path | None = None) -> None:
         path = Path(weights) if weights else WEIGHTS
@@ -139,9 +144,28 @@ class BabyAIAdapter(PolicyAdapter):
         generators: Sequence[torch.Generator] | None,
     ) -> ActOutput:
         p = self.placement
-        logits, h = self.policy.step(p.inputs(obs["image"]), p.inputs(obs["direction"]), state, p.goal(goal))
+        g = p.goal(goal)
+        if self.view_memo is None:
+            logits, h = self.policy.step(p.inputs(obs["image"]), p.inputs(obs["direction"]), state, g)
+        else:
+            self.view_memo.check_goal(goal)
+            x = self.view_memo.features(
+                obs["image"], obs["direction"],
+                lambda image, direction: self.policy.frame_features(p.inputs(image), p.inputs(direction), g,
+                                                                    self.view_memo.encoder))
+            logits, h = self.policy.recur(x, state, g)
         action = sample_categorical(logits, generators)
         return ActOutput(actions={"action": action.cpu().numpy().astype(np.int64)}, state=h)
+
+    @contextmanager
+    def rollout_session(self, goal: torch.Tensor) -> Iterator[None]:
+        """Each distinct view's per-frame features are computed once per session
+        (`ViewMemo`): 1.3x more steps/s on a poor prompt's rollouts (benchmarks/rollout_rate.py)."""
+        self.view_memo = ViewMemo(goal, encoder=self.policy.lookup_encoder())
+        try:
+            yield
+        finally:
+            self.view_memo = None
 
     def env_action(self, actions: dict[str, np.ndarray], index: int) -> int:
         return int(actions["action"][index])

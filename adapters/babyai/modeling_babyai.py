@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import torch
 from goalbank.adapters.babyai.configuration_babyai import BabyAIPolicyConfig
+from goalbank.adapters.babyai.lookup_encoder import LookupEncoder
 from torch import nn
 
 N_OBJECTS, N_COLORS, N_STATES, N_DIRS = 11, 6, 3, 4
@@ -115,7 +116,21 @@ class BabyAIPolicy(nn.Module):
         goal: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """One step for B envs: logits (B, A) and the new state (1, B, H)."""
-        spatial, d = self.encode(image, direction)
-        x = self.fuse(spatial, d, goal).unsqueeze(1)
-        out, h = self.gru(x, h)
+        return self.recur(self.frame_features(image, direction, goal), h, goal)
+
+    def frame_features(self, image: torch.Tensor, direction: torch.Tensor, goal: torch.Tensor,
+                       encoder: LookupEncoder | None = None) -> torch.Tensor:
+        """The per-frame GRU inputs (B, H): a function of the frame and the goal alone, so a
+        rollout may reuse them for a view it has seen before (adapters/babyai/view_memo.py)."""
+        spatial, d = (encoder or self.encode)(image, direction)
+        return self.fuse(spatial, d, goal)
+
+    def lookup_encoder(self) -> LookupEncoder | None:
+        """`encode` as table lookups from the current weights (None if a layer is wrapped)."""
+        layers = (self.obj, self.color, self.state, self.dir, self.conv1)
+        return LookupEncoder(*layers) if LookupEncoder.applies_to(*layers) else None
+
+    def recur(self, x: torch.Tensor, h: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One recurrent step from per-frame inputs (B, H): logits (B, A) and the state (1, B, H)."""
+        out, h = self.gru(x.unsqueeze(1), h)
         return self.head(out[:, 0], goal), h
