@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-MARK = "<!-- tested as written: tests/test_readme_python.py -->"
+MARK = "<!-- doc: tested by tests/test_readme_python.py::test_the_episode_block_runs_as_written -->"
 
 
 def marked_blocks() -> list[str]:
