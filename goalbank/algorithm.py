@@ -314,6 +314,8 @@ def store_accepted(bank: Any, ctx: TuningContext, run: RunFolder, report: TuneRe
     store it; fills the report's per-iteration rows. Resumable and idempotent per iteration."""
     accepted = [s for s in steps if s.accepted]
     evals: dict[str, SplitResult] = report.baseline
+    if report.start.get("source", "prompt") != "prompt":  # the chosen start beat the prompt: keep it
+        evals, parent = store_start(bank, ctx, run, report, parent, final=not accepted)
     for step in steps:
         r = step.record
         r["prompt_version"] = report.prompt_version
@@ -327,6 +329,24 @@ def store_accepted(bank: Any, ctx: TuningContext, run: RunFolder, report: TuneRe
             ctx.log(stored_line(ctx.spec.name, r, evals))
         report.iterations.append(r)
         report.evals.append(evals)
+
+
+def store_start(bank: Any, ctx: TuningContext, run: RunFolder, report: TuneReport, parent: int | None,
+                final: bool) -> tuple[dict[str, SplitResult], int]:
+    """Evaluate and store the chosen starting point (a paraphrase, the canonical phrase or a
+    related goal that beat the prompt on validation seeds) as the version between the prompt
+    and the iterations. Without it, a run whose iterations changed nothing (every rollout
+    succeeded from a canonical start) left the user with the prompt's goal, not the start's."""
+    goal = run.read_tensor("start")
+    n = ctx.cfg.eval_episodes if final else min(ctx.cfg.intermediate_eval_episodes, ctx.cfg.eval_episodes)
+    evals = cached_evaluation(ctx, run, "start_eval", goal, "start", episodes=n)
+    version = own_version(bank, ctx.spec.name, str(run.path), 0, goal)
+    if version is None:
+        version = store_stage(bank, ctx, goal, method="start", metrics=split_metrics(evals), parent=parent,
+                              iteration=0, provenance={"start": report.start, "run_dir": str(run.path), "iteration": 0})
+    report.start_version = version
+    ctx.log(f"stored {ctx.spec.name}:v{version}: the starting point ({report.start.get('label', '')})")
+    return evals, version
 
 
 def store_iteration(bank: Any, ctx: TuningContext, run: RunFolder, step: IterationResult,

@@ -21,6 +21,7 @@ class TuneReport:
     evals: list[dict[str, SplitResult]] = field(default_factory=list)
     preflight: dict[str, Any] = field(default_factory=dict)
     start: dict[str, Any] = field(default_factory=dict)  # the starting point chosen before iteration 1
+    start_version: int | None = None  # the start's own version, when it is not the prompt
     stopped: str = ""  # why the loop ended (budget, no significant gain, nothing to prefer, ...)
     tagged: str | None = None
     notes: list[str] = field(default_factory=list)
@@ -53,6 +54,7 @@ class TuneReport:
             "prompt_version": self.prompt_version,
             "preflight": self.preflight,
             "start": self.start,
+            "start_version": self.start_version,
             "stopped": self.stopped,
             "tagged": self.tagged,
             "notes": self.notes,

@@ -170,6 +170,27 @@ def test_a_prompt_that_already_succeeds_concludes_quickly_and_stores_the_baselin
     assert v1.meta.method == "prompt" and report.prompt_version == 1
 
 
+def test_a_start_that_already_succeeds_is_stored_tagged_and_kept(tmp_path: Path) -> None:
+    """A canonical start on which every rollout succeeds changes nothing in iteration 1; the
+    user must still get the start's goal, not the prompt's (found on goto_green_box: the start
+    scored 0.995, the stored result was the prompt's 0.415)."""
+    spec = _spec_variant(tmp_path, "toy_canon", **{"slip = 0.25": "slip = 0.0"})  # prompt "head east", canonical "right"
+    bank = GoalBank(tmp_path / "bank")
+    cfg = _cfg(start_from="best", start_sources=["canonical"], start_episodes=100)
+    report = tune(spec, ToyAdapter(), bank, cfg, tag="prod", log=lambda m: None)
+    assert report.start["source"] == "canonical"
+    assert report.iterations[0]["outcome"] == "all_succeeded"
+    prompt, start = bank.infos("toy_canon")
+    assert prompt.meta.method == "prompt" and start.meta.method == "start"
+    assert start.meta.parent == prompt.meta.version and report.start_version == start.meta.version
+    final = report.comparison("id")[-1]
+    assert final["estimate"].mean > report.baseline["id"].estimate.mean and final["diff"].lo > 0
+    assert report.tagged == f"toy_canon:v{start.meta.version}"
+    assert bank.resolve("toy_canon@prod") == ("toy_canon", start.meta.version)
+    again = tune(spec, ToyAdapter(), bank, cfg, tag="prod", log=lambda m: None)  # a re-run stores nothing twice
+    assert len(bank.infos("toy_canon")) == 2 and again.start_version == start.meta.version
+
+
 @pytest.mark.parametrize(
     ("prompt", "contrasts", "pairwise", "expected"),
     [
