@@ -10,6 +10,7 @@ from goalbank.cli import (
     eval_commands,
     reproduce_commands,
     rollout_commands,
+    run_commands,
     score_commands,
     task_commands,
     tune_commands,
@@ -36,6 +37,7 @@ eval_commands.register(app)
 rollout_commands.register(app)
 reproduce_commands.register(app)
 score_commands.register(app)
+run_commands.register(app)
 
 
 def main() -> None:

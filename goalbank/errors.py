@@ -64,3 +64,9 @@ class MissingDependencyError(GoalbankError):
 
 class UntrustedGoalError(GoalbankError):
     """A goal without a valid signature from a trusted, unrevoked key, where one is required."""
+
+
+class PlanNotRunnableError(GoalbankError):
+    """A mission's plan names a task the bank lacks (or nothing): an outcome, reported, not run."""
+
+    exit_code = 1

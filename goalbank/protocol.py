@@ -163,6 +163,9 @@ class PolicyAdapter(ABC):
     #: starts episodes (no adapter-wide mutable state touched by `act`): in-process rollouts
     #: then overlap the policy with the simulator (goalbank.rollout.run_pipelined).
     concurrent_act: ClassVar[bool] = False
+    #: True if `act` takes one goal per row, (B, *goal_shape), besides one for the batch: the
+    #: deployment runtime then serves slots on different tasks in one batch (goalbank.runtime).
+    per_row_goals: ClassVar[bool] = False
     #: Names the layout `goal_independent_features` returns; change it when the layout changes,
     #: so a feature cache written by an older version (the streaming path's) is not read back.
     features_format: ClassVar[str] = ""

@@ -46,6 +46,9 @@ class Family:
     # "module:callable(spec) -> None": raises when the environment cannot run on this machine
     # (a simulator engine not installed), so tuning fails before loading weights or rolling out
     preflight: str | None = None
+    # "module:callable(**options) -> picklable zero-arg env factory" of composite missions, whose
+    # info reports `subtask_status` (goalbank.runtime.missions); None: no missions
+    missions: str | None = None
 
     def check_ready(self, spec: Any) -> None:
         """Fail at once, with what to install, if this family's environment cannot run here."""
@@ -98,10 +101,11 @@ class Family:
             "env": self.env,
             "validate_env": self.validate_env,
             "preflight": self.preflight,
+            "missions": self.missions,
         }[which]
         if target is None:
             return None
-        if which in ("adapter", "env"):
+        if which in ("adapter", "env", "missions"):
             self.require()
         module, _, attr = target.partition(":")
         return getattr(importlib.import_module(module), attr)

@@ -21,4 +21,5 @@ FAMILY = Family(
     extra="babyai",
     weights="shipped in the repo (adapters/babyai/weights)",
     validate_env="goalbank.adapters.babyai.task_options:validate_options",
+    missions="goalbank.adapters.babyai.missions:mission_env_factory",
 )

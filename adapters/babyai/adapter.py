@@ -47,6 +47,7 @@ def read_card(path: Path) -> dict[str, Any]:
 class BabyAIAdapter(PolicyAdapter):
     name = "babyai"
     features_format: ClassVar[str] = "distinct-frames-1"
+    per_row_goals: ClassVar[bool] = True  # FiLM and the head take (B, G) goals
     # the measured recipe (shared/notes/pgt-pitfalls.md): unit-norm goal, small steps
     tuning_defaults: ClassVar[dict[str, Any]] = {
         # lr 3e-3 with projection back to the prompt's norm (the sphere the policy was trained
