@@ -8,6 +8,7 @@ import typer
 from goalbank.cli import (
     bank_commands,
     eval_commands,
+    label_commands,
     reproduce_commands,
     rollout_commands,
     run_commands,
@@ -38,6 +39,7 @@ rollout_commands.register(app)
 reproduce_commands.register(app)
 score_commands.register(app)
 run_commands.register(app)
+label_commands.register(app)
 
 
 def main() -> None:

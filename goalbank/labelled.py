@@ -28,6 +28,7 @@ import torch
 from goalbank.algorithm import check_bank_accepts, start_goal
 from goalbank.config import TuneConfig
 from goalbank.errors import NoPreferenceSignalError
+from goalbank.labelling.media import recorded_frames
 from goalbank.protocol import PolicyAdapter, Trajectory
 from goalbank.records import goal_sha256
 from goalbank.run_folder import RunFolder, runs_root
@@ -76,7 +77,7 @@ def _label_sheet(run_dir: Path, trajs: list[Trajectory]) -> Path:
     sheet = run_dir / "to_label.jsonl"
     with sheet.open("w") as f:
         for t in trajs:
-            frames = next((v for v in t.obs.values() if v.ndim == 4 and v.shape[-1] == 3), None)
+            frames = recorded_frames(t)  # camera frames only: a symbolic grid is no video
             video = None
             if (
                 frames is not None
@@ -123,10 +124,12 @@ def tune_from_labels(
     collected = collect_for_labelling(ctx, run, g_ref, label)
     if labels is None:
         sheet = _label_sheet(run.path, collected.trajectories)
+        (run.path / "task.json").write_text(json.dumps(spec.to_dict(), indent=1))  # what `goalbank label` replays
         raise NoPreferenceSignalError(
             f"task {spec.name} is ranked by people: {len(collected.trajectories)} rollouts are ready to label in {run}",
-            hint=f"watch {run.path / 'videos'}, write one JSON line per comparison "
-            f'({{"chosen": ID, "rejected": ID}}, ids in {sheet}), then rerun with --labels FILE',
+            hint=f"label them in your browser with `goalbank label {run.path}` (answers go to "
+            f"{run.path / 'labels.jsonl'}), or write one JSON line per comparison "
+            f'({{"chosen": ID, "rejected": ID}}, ids in {sheet}); then rerun with --labels FILE',
         )
     pairs = pair_stage(LabelledPairs(Path(labels)), collected, seed=cfg.seed)
     trainable = GoalTrainable(adapter, g_ref, cfg)

@@ -297,6 +297,16 @@ def _read_csv(path: Path, text: str) -> list[tuple[int, str, str]]:
     return rows
 
 
+def is_label_page_log(text: str) -> bool:
+    """True for the labelling page's log (its lines carry a "kind"), not a chosen/rejected list."""
+    first = next((line for line in text.splitlines() if line.strip()), "")
+    try:
+        row = json.loads(first)
+    except ValueError:
+        return False
+    return isinstance(row, dict) and "kind" in row
+
+
 def load_labelled_pairs(path: str | Path, ids: Sequence[str]) -> Pairs:
     """Human-labelled pairs from JSONL ({"chosen": id, "rejected": id} per line) or CSV (header
     `chosen,rejected`), mapped to indices by position in `ids`.
@@ -321,7 +331,11 @@ def load_labelled_pairs(path: str | Path, ids: Sequence[str]) -> Pairs:
     except (OSError, UnicodeDecodeError) as e:
         raise _file_error(p, None, f"cannot read labels file ({e})", "pass a UTF-8 JSONL or CSV file") from e
     suffix = p.suffix.lower()
-    if suffix in (".jsonl", ".ndjson", ".json"):
+    if is_label_page_log(text):  # `goalbank label`'s log: answers with undo records, who and when
+        from goalbank.labelling.store import LabelStore
+
+        rows = [(i, c, r) for i, (c, r) in enumerate(LabelStore(p).pairs(), start=1)]
+    elif suffix in (".jsonl", ".ndjson", ".json"):
         rows = _read_jsonl(p, text)
     elif suffix == ".csv":
         rows = _read_csv(p, text)

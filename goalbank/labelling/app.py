@@ -1,0 +1,147 @@
+"""The labelling page's server (Starlette): two episodes side by side, one answer per request.
+
+Security, because a rater's machine is shared with other software:
+- it binds 127.0.0.1 unless told otherwise, and every request must carry the session's random
+  token (`?token=` for the page and its frames, the `X-Goalbank-Token` header for answers);
+- answers must be JSON posts with that header, from the page's own origin: a cross-site form
+  post can set neither, so it is refused;
+- frames are looked up by item id in the session's own index, never built from a path in the
+  request, so nothing outside the run folder can be read;
+- a malformed answer gets a 400 with what was wrong, and nothing is written.
+"""
+
+from __future__ import annotations
+
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from starlette.routing import Route
+
+from goalbank.errors import GoalbankError
+from goalbank.labelling.choice import next_comparison, next_pair
+from goalbank.labelling.store import ANSWERS, LabelStore
+
+PAGE = Path(__file__).with_name("page.html")
+HEADER = "x-goalbank-token"
+
+
+@dataclass
+class Item:
+    id: str
+    frames_dir: Path
+    frames: int
+
+
+@dataclass
+class LabelSession:
+    """What one `goalbank label` serves: the items, how pairs are drawn, where labels go."""
+
+    title: str
+    items: dict[str, Item]
+    store: LabelStore
+    mode: str = "tune"  # "tune": any two rollouts; "compare": the fixed pairs, sides hidden
+    pairs: list[tuple[str, str]] = field(default_factory=list)
+    token: str = field(default_factory=lambda: secrets.token_urlsafe(24))
+
+    def next_for(self, rater: str) -> tuple[str, str] | None:
+        labels = self.store.labels()
+        if self.mode == "compare":
+            return next_comparison(self.pairs, labels, rater)
+        return next_pair(sorted(self.items), labels, rater)
+
+    def allowed(self, left: str, right: str) -> bool:
+        if left not in self.items or right not in self.items or left == right:
+            return False
+        return self.mode != "compare" or frozenset((left, right)) in {frozenset(p) for p in self.pairs}
+
+
+def refuse(status: int, message: str) -> JSONResponse:
+    return JSONResponse({"error": message}, status_code=status)
+
+
+def create_app(session: LabelSession) -> Starlette:
+    def token_ok(request: Request, header: bool) -> bool:
+        given = request.headers.get(HEADER) if header else request.query_params.get("token")
+        return given is not None and secrets.compare_digest(given, session.token)
+
+    def same_origin(request: Request) -> bool:
+        origin = request.headers.get("origin")
+        return origin is None or origin == f"{request.url.scheme}://{request.url.netloc}"
+
+    async def page(request: Request) -> Response:
+        if not token_ok(request, header=False):
+            return HTMLResponse("<p>Open the address `goalbank label` printed (it carries the session token).</p>",
+                                status_code=403)
+        return HTMLResponse(PAGE.read_text().replace("{{title}}", session.title))
+
+    async def frame(request: Request) -> Response:
+        if not token_ok(request, header=False):
+            return refuse(403, "missing or wrong token")
+        item = session.items.get(request.path_params["item"])
+        n = request.path_params["n"]
+        if item is None or not 0 <= n < item.frames:
+            return refuse(404, "no such frame")
+        return FileResponse(item.frames_dir / f"{n:04d}.png", media_type="image/png")
+
+    async def api_next(request: Request) -> Response:
+        if not token_ok(request, header=True):
+            return refuse(403, "missing or wrong token")
+        rater = request.query_params.get("rater", "").strip()
+        if not rater:
+            return refuse(400, "say who is labelling: ?rater=NAME")
+        pair = session.next_for(rater)
+        done = sum(1 for lab in session.store.labels() if lab.rater == rater)
+        if pair is None:
+            return JSONResponse({"finished": True, "done": done})
+        left, right = (session.items[i] for i in pair)
+        return JSONResponse({"left": {"id": left.id, "frames": left.frames},
+                             "right": {"id": right.id, "frames": right.frames}, "done": done, "mode": session.mode})
+
+    async def answer_body(request: Request) -> dict[str, Any] | JSONResponse:
+        if not token_ok(request, header=True) or not same_origin(request):
+            return refuse(403, "answers come from the labelling page itself (token header, same origin)")
+        if request.headers.get("content-type", "").split(";")[0] != "application/json":
+            return refuse(415, "send the answer as JSON")
+        try:
+            body = await request.json()
+        except ValueError:
+            return refuse(400, "the body is not JSON")
+        if not isinstance(body, dict) or not str(body.get("rater", "")).strip():
+            return refuse(400, 'send {"rater": NAME, ...}')
+        return body
+
+    async def api_label(request: Request) -> Response:
+        body = await answer_body(request)
+        if isinstance(body, JSONResponse):
+            return body
+        left, right, answer = body.get("left"), body.get("right"), body.get("answer")
+        if answer not in ANSWERS:
+            return refuse(400, f"answer must be one of {', '.join(ANSWERS)}")
+        if not (isinstance(left, str) and isinstance(right, str) and session.allowed(left, right)):
+            return refuse(400, "that pair is not one this session shows")
+        try:
+            label = session.store.add(str(body["rater"]).strip(), left, right, answer, session.mode)
+        except GoalbankError as e:
+            return refuse(400, e.message)
+        return JSONResponse({"ok": True, "id": label.id})
+
+    async def api_undo(request: Request) -> Response:
+        body = await answer_body(request)
+        if isinstance(body, JSONResponse):
+            return body
+        undone = session.store.undo(str(body["rater"]).strip())
+        return JSONResponse({"undone": None if undone is None else
+                             {"left": undone.left, "right": undone.right, "answer": undone.answer}})
+
+    return Starlette(routes=[
+        Route("/", page),
+        Route("/frames/{item}/{n:int}.png", frame),
+        Route("/api/next", api_next),
+        Route("/api/label", api_label, methods=["POST"]),
+        Route("/api/undo", api_undo, methods=["POST"]),
+    ])
