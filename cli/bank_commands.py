@@ -21,8 +21,11 @@ def _prompt_text(meta: GoalMeta) -> str:
     return p.get("text") if p.get("kind") == "text" else f"{p.get('kind')}: {p.get('path', '')}"
 
 
-def _metric_text(meta: GoalMeta, split: str) -> str:
+def _metric_text(meta: GoalMeta, split: str, human: dict[str, Any] | None = None) -> str:
+    """A split's score; for a people-ranked version without one, its rating in the id column."""
     m = meta.metrics.get(split)
+    if not m and human is not None and split == "id":
+        return f"μ {human['mu']:.1f}±{human['sigma']:.1f} (people)"
     if not m:
         return "-"
     ci = f" [{m['lo']:.3f}, {m['hi']:.3f}]" if "lo" in m and "hi" in m else ""
@@ -48,8 +51,11 @@ def list_cmd(
     gb.require_bank()  # a mistyped path must not pass as an empty bank
     if task is not None:
         aliases = gb.aliases(task)
+        from goalbank.bank.ratings import human_ratings
+
         rows = []
         infos = gb.infos(task)
+        people = human_ratings(gb, task)
         for info in infos:
             meta, v = info.meta, info.version
             rows.append(
@@ -61,6 +67,7 @@ def list_cmd(
                     "created_at": meta.created_at,
                     "aliases": sorted(a for a, t in aliases.items() if t == v),
                     "metrics": meta.metrics,
+                    "human": people.get(v),
                 }
             )
         if json_out:
@@ -76,11 +83,13 @@ def list_cmd(
                 ", ".join(r["aliases"]),
                 r["method"] or "-",
                 r["created_at"][:19],
-                _metric_text(meta, "id"),
+                _metric_text(meta, "id", r["human"]),
                 _metric_text(meta, "ood"),
             )
         console.print(table)
         return None
+    from goalbank.bank.ratings import human_ratings
+
     rows = []
     for t in gb.tasks():
         info = gb.info(t)
@@ -93,6 +102,7 @@ def list_cmd(
                 "adapter": info.meta.adapter,
                 "prompt": info.meta.prompt,
                 "metrics": info.meta.metrics,
+                "human": human_ratings(gb, t).get(info.version),
                 "_meta": info.meta,
             }
         )
@@ -109,7 +119,7 @@ def list_cmd(
             ", ".join(f"{a}→v{v}" for a, v in sorted(r["aliases"].items())),
             r["adapter"],
             _prompt_text(r["_meta"]),
-            _metric_text(r["_meta"], "id"),
+            _metric_text(r["_meta"], "id", r["human"]),
             _metric_text(r["_meta"], "ood"),
         )
     if not rows:
@@ -127,8 +137,11 @@ def show(
     """Show one version's metadata: prompt, adapter, fingerprint, method, metrics, lineage."""
     gb = open_bank(bank)
     info = gb.info(ref)
+    from goalbank.bank.ratings import human_ratings
+
     aliases = sorted(a for a, v in gb.aliases(info.task).items() if v == info.version)
-    d = {**info.meta.to_dict(), "aliases": aliases, "location": info.location}
+    d = {**info.meta.to_dict(), "aliases": aliases, "location": info.location,
+         "human": human_ratings(gb, info.task).get(info.version)}
     if json_out:
         return print_json(d)
     table = Table(title=info.ref, show_header=False)

@@ -125,6 +125,23 @@ TrustedOption = Annotated[
     ]
 
 
+def human_table(verdicts: list[Any]) -> Table:
+    """People-ranked tasks: the deployed version's rating and its verdict against each version
+    it was compared with (docs/labelling.md states the rule)."""
+    table = Table(title="people-ranked tasks (blind comparisons, openskill mu ± sigma)")
+    for col in ("task", "deployed", "rating", "against", "verdict"):
+        table.add_column(col, no_wrap=col != "task", overflow="fold")
+    for v in verdicts:
+        mine = f"{v.rating['mu']:.1f} ± {v.rating['sigma']:.1f}" if v.rating else "not rated yet"
+        if not v.against:
+            hint = f"goalbank label {v.task} --compare ..." if not v.rating else "-"
+            table.add_row(v.task, v.ref.split(":")[1], mine, "-", hint)
+        for other, r in v.against.items():
+            table.add_row(v.task, v.ref.split(":")[1], mine, f"{other.split(':')[1]} {r['mu']:.1f} ± {r['sigma']:.1f}",
+                          r["verdict"])
+    return table
+
+
 def eval_cmd(
     tasks: TasksOption = None,
     all_tasks: AllTasksOption = False,
@@ -147,15 +164,20 @@ def eval_cmd(
 
     from goalbank.errors import GoalbankError
     from goalbank.evaluate import evaluate_bank, plot_eval
+    from goalbank.human_eval import human_verdicts, is_people_ranked
     from goalbank.progress import make_progress
 
     if not all_tasks and not tasks:
         raise GoalbankError("name the tasks to evaluate, or pass --all", hint="goalbank eval --all")
     gb = open_bank(bank)
+    names = gb.tasks() if all_tasks else list(tasks or [])
+    people = [t for t in names if gb.has_task(t) and is_people_ranked(gb, t, ref)]
+    replayed = [t for t in names if t not in people]
+    humans = human_verdicts(gb, people, ref)
     with make_progress(err_console) as progress:
-        results = evaluate_bank(
+        results = [] if people and not replayed else evaluate_bank(
             gb,
-            None if all_tasks else tasks,
+            replayed or (None if all_tasks else tasks),  # nothing at all: its own "no tasks" error
             alias=ref,
             episodes=episodes,
             baseline=baseline,
@@ -167,22 +189,27 @@ def eval_cmd(
             progress=progress,
             trusted_keys=[str(t) for t in trusted] if trusted else None,
         )
-    png = plot_eval(results, plot) if plot else None
-    failed = [r for r in results if r.failed]
+    png = plot_eval(results, plot) if plot and results else None
+    failed = [r for r in results if r.failed] + [h for h in humans if h.failed]
     if json_out:
         print_json(
             {
                 "ok": not failed,
                 "results": [r.to_dict() for r in results],
+                "people_ranked": [h.to_dict() for h in humans],
                 "plot": str(png) if png else None,
             }
         )
     else:
-        console.print(eval_table(results, wide=wide))
+        if results:
+            console.print(eval_table(results, wide=wide))
+        if humans:
+            console.print(human_table(humans))
+        results = [*results, *humans]  # type: ignore[list-item]
         for note in eval_notes(results, wide):
             console.print(note, highlight=False)
         for r in results:
-            if r.signature is not None:
+            if getattr(r, "signature", None) is not None:
                 mark = "[green]signed[/]" if r.signature["status"] == "signed" else f"[red]{r.signature['status']}[/]"
                 console.print(f"{r.ref}: signature {mark}")
         console.print(

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from goalbank.algorithm import check_bank_accepts, start_goal
+from goalbank.algorithm import check_bank_accepts, start_goal, store_prompt_goal
 from goalbank.config import TuneConfig
 from goalbank.errors import NoPreferenceSignalError
 from goalbank.labelling.media import recorded_frames
@@ -132,12 +132,17 @@ def tune_from_labels(
             f'({{"chosen": ID, "rejected": ID}}, ids in {sheet}); then rerun with --labels FILE',
         )
     pairs = pair_stage(LabelledPairs(Path(labels)), collected, seed=cfg.seed)
+    if start is None:  # the prompt's goal as its own version: what a blind comparison rates against
+        parent = store_prompt_goal(bank, ctx, g_ref, {})
     trainable = GoalTrainable(adapter, g_ref, cfg)
     opt = optimise_stage(ctx, trainable, collected, pairs)
     # no reward, so no validation rollouts: the held-out labelled pairs pick the goal
     by_pairs = replace(ctx, cfg=replace(cfg, checkpoint_select="heldout_loss", val_episodes=0))
     verdict = select_and_gate(by_pairs, trainable, opt, ValidationScores(by_pairs), 1)
-    summary = {"run_dir": str(run), "optimize": opt.summary(), "pairs": len(pairs)}
+    summary = {"run_dir": str(run), "optimize": opt.summary(), "pairs": len(pairs),
+               # per epoch: what decided the kept goal (epoch 0 is g_ref itself)
+               "loss_by_epoch": [round(float(r["loss"]), 4) for r in opt.history],
+               "heldout_loss_by_epoch": [round(float(r.get("heldout/loss", float("nan"))), 4) for r in opt.history]}
     if not verdict.accepted:
         log(f"no optimised goal beat g_ref on held-out labelled pairs; nothing stored ({run})")
         return {"version": None, **summary}

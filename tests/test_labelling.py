@@ -120,3 +120,89 @@ def test_answers_are_checked_and_cross_site_posts_refused(client) -> None:
     assert c.post("/api/undo", json={"rater": "ana"}, headers=h).json()["undone"]["answer"] == "left"
     assert c.post("/api/undo", json={"rater": "ana"}, headers=h).json()["undone"] is None
     assert s.store.labels() == []
+
+
+def test_a_run_with_camera_frames_is_shown_as_recorded_without_loading_the_policy(tmp_path: Path, monkeypatch) -> None:
+    """explore_climb's rounds (Minecraft frames) go through the same page: the recorded frames are
+    shown as they are, and the policy is never built to replay them."""
+    import numpy as np
+    import torch
+    from PIL import Image
+
+    from goalbank.labelling.session import session_for_run
+    from goalbank.protocol import Trajectory
+    from goalbank.records import RolloutSet
+    from goalbank.registry import Family
+    from goalbank.tasks import load_task
+
+    spec = load_task("explore_climb")
+    run = tmp_path / "labelled-x"
+    out = RolloutSet(run / "rollouts")
+    out.open({"task": spec.name, "split": "train", "adapter": "groot", "adapter_options": {}}, torch.zeros(4))
+    rng = np.random.default_rng(0)
+    for seed in (1, 2):
+        frames = rng.integers(0, 255, (5, 64, 64, 3), dtype=np.uint8)
+        out.write(Trajectory(id=f"train-{seed}", obs={"image": frames}, actions={"a": np.zeros((5, 1))},
+                             rewards=np.zeros(5, np.float32), success=False, seed=seed, scenario="train",
+                             goal_ref="g"))
+    (run / "task.json").write_text(json.dumps(spec.to_dict()))
+    monkeypatch.setattr(Family, "build_adapter", lambda *a, **k: pytest.fail("the policy was loaded"))
+    session = session_for_run(run)
+    assert sorted(session.items) == ["train-1", "train-2"] and session.items["train-1"].frames == 5
+    shown = np.asarray(Image.open(session.items["train-2"].frames_dir / "0004.png"))
+    assert np.array_equal(shown, frames[4])
+
+
+def test_a_blind_comparison_rates_versions_in_the_bank_and_eval_reports_it(tmp_path: Path) -> None:
+    """Two versions on the same seeds, items opaque, sides shuffled; the ratings go to the bank
+    beside the versions; `eval`, `list` and `show` report them; `verify` accepts the folder."""
+    pytest.importorskip("minigrid")
+    import goalbank.adapters
+    from starlette.testclient import TestClient
+
+    from goalbank.bank.ratings import human_ratings
+    from goalbank.bank.store import GoalBank
+    from goalbank.labelling.app import create_app
+    from goalbank.labelling.compare import collect_versions, compare_session, store_ratings
+    from goalbank.tasks import load_task
+
+    from .conftest import run_cli
+
+    spec, adapter = load_task(TASK), goalbank.adapters.load("babyai")
+    bank = GoalBank(tmp_path / "bank")
+    for method, text in (("prompt", spec.prompt["text"]), ("hand", spec.canonical_prompt)):
+        bank.put(TASK, adapter.initial_goal({"kind": "text", "text": text}), prompt=spec.prompt, adapter="babyai",
+                 policy_fingerprint=adapter.fingerprint, method=method,
+                 config={"task_spec": spec.to_dict(), "adapter_options": {}})
+    folder = tmp_path / "compare"
+    body = collect_versions(bank, [f"{TASK}:v1", f"{TASK}:v2"], "id", 6, folder)
+    assert len(body["items"]) == 12 and all(len(i) == 16 for i in body["items"])  # opaque ids
+    session = compare_session(folder, body)
+    c = TestClient(create_app(session), base_url="http://127.0.0.1:8765")
+    h = {"X-Goalbank-Token": session.token}
+    version = {i: v["ref"] for i, v in body["items"].items()}
+    lefts = set()
+    while not (nxt := c.get("/api/next?rater=ana", headers=h).json()).get("finished"):
+        left, right = nxt["left"]["id"], nxt["right"]["id"]
+        lefts.add(version[left])
+        answer = "left" if version[left].endswith(":v2") else "right"  # this rater always prefers v2
+        assert c.post("/api/label", json={"rater": "ana", "left": left, "right": right, "answer": answer},
+                      headers=h).json()["ok"]
+    assert lefts == {f"{TASK}:v1", f"{TASK}:v2"}  # either version may sit on the left
+    # a pair the comparison does not show is refused: same version twice, or two seeds
+    same = [i for i, v in body["items"].items() if v["ref"].endswith(":v1")][:2]
+    assert c.post("/api/label", json={"rater": "ana", "left": same[0], "right": same[1], "answer": "left"},
+                  headers=h).status_code == 400
+    result = store_ratings(bank, folder)
+    assert result["labels"] == 6 and result["ratings"][2]["mu"] > result["ratings"][1]["mu"]
+    assert store_ratings(bank, folder)["session"] == result["session"]  # stored once
+    rated = human_ratings(bank, TASK)
+    assert set(rated) == {1, 2} and rated[2]["against"] == ["v1"]
+    r = run_cli("eval", TASK, "--json", bank=bank.root)
+    (people,) = json.loads(r.stdout)["people_ranked"]
+    assert people["ref"] == f"{TASK}:v2" and people["against"][f"{TASK}:v1"]["verdict"] in ("better", "no clear difference")
+    assert r.returncode == 0
+    shown = run_cli("show", f"{TASK}:v2", "--json", bank=bank.root)
+    assert json.loads(shown.stdout)["human"]["mu"] == pytest.approx(rated[2]["mu"])
+    assert "(people)" in run_cli("list", TASK, bank=bank.root).stdout
+    assert run_cli("verify", bank=bank.root).returncode == 0

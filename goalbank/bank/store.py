@@ -788,7 +788,7 @@ class GoalBank:
         metas: list[GoalMeta] = []
         for name in self.storage.list(prefix):
             key = f"{prefix}/{name}"
-            if name in ("events", "signatures"):  # checked by their own passes
+            if name in ("events", "signatures", "ratings"):  # checked by their own passes, or data beside
                 continue
             m = _VERSION_FILE.fullmatch(name)
             if not m:

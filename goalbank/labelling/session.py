@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from goalbank.errors import GoalbankError
 from goalbank.labelling.app import Item, LabelSession
@@ -13,6 +14,19 @@ from goalbank.labelling.media import write_frames
 from goalbank.labelling.store import LabelStore
 
 LABELS = "labels.jsonl"
+
+
+class LazyAdapter:
+    """The policy, built only if an episode must be replayed to be seen: a run whose records
+    hold camera frames (Minecraft, LeRobot) never loads its weights to be labelled."""
+
+    def __init__(self, build: Callable[[], Any]) -> None:
+        self.build, self.built = build, None
+
+    def __getattr__(self, name: str) -> Any:
+        if self.built is None:
+            self.built = self.build()
+        return getattr(self.built, name)
 
 
 def run_spec(run_dir: Path, task: str):  # -> TaskSpec
@@ -34,7 +48,7 @@ def session_for_run(run_dir: Path, advance: Callable[[int], None] | None = None)
                             hint="run `goalbank tune TASK` for a people-ranked task first: it prints the run folder")
     manifest = rollouts.manifest()
     spec = run_spec(run_dir, manifest["task"])
-    adapter = get_family(spec.family).build_adapter(spec, manifest.get("adapter_options", {}))
+    adapter = LazyAdapter(lambda: get_family(spec.family).build_adapter(spec, manifest.get("adapter_options", {})))
     items = {}
     for traj in rollouts.load():
         folder = run_dir / "label-media" / traj.id

@@ -17,9 +17,11 @@ def frame_of(env: Any) -> np.ndarray:
     base = getattr(env, "unwrapped", env)
     if hasattr(base, "get_frame"):
         return np.asarray(base.get_frame(highlight=True, tile_size=24))
-    image = env.render()
+    render = getattr(env, "render", None)
+    image = render() if callable(render) else None
     if image is None:
-        raise GoalbankError("this environment renders no frames", hint="create it with render_mode='rgb_array'")
+        raise GoalbankError(f"{type(base).__name__} renders no frames, so --video cannot record it",
+                            hint="drop --video, or give the environment a get_frame() or an rgb_array render()")
     return np.asarray(image)
 
 
