@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
-TASK = "goto_yellow_ball_clear_of_walls"
+TASK = "clear_of_walls"
 
 
 def free_port() -> int:

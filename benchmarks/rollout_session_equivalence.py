@@ -27,9 +27,9 @@ def outcomes(adapter: BabyAIAdapter, pool: object, goal: object, spec: object, s
 
 
 def main() -> None:
-    seeds = list(range(10_000, 11_000))
     for task in ("pickup_blue_box", "pickup_yellow_key"):
         spec = load_task(task)
+        seeds = spec.split("id").seeds.seeds(1000)  # the held-out id seeds evaluation plays
         adapter = get_family("babyai").build_adapter(spec, {})
         goal = adapter.initial_goal(spec.prompt)
         pool = make_pool(env_factory(spec, "id", adapter), 64)

@@ -173,7 +173,7 @@ def eval_cmd(
     names = gb.tasks() if all_tasks else list(tasks or [])
     people = [t for t in names if gb.has_task(t) and is_people_ranked(gb, t, ref)]
     replayed = [t for t in names if t not in people]
-    humans = human_verdicts(gb, people, ref)
+    humans = human_verdicts(gb, people, ref, [str(t) for t in trusted] if trusted else None)
     with make_progress(err_console) as progress:
         results = [] if people and not replayed else evaluate_bank(
             gb,
@@ -203,19 +203,22 @@ def eval_cmd(
     else:
         if results:
             console.print(eval_table(results, wide=wide))
+            for note in eval_notes(results, wide):
+                console.print(note, highlight=False)
         if humans:
             console.print(human_table(humans))
-        results = [*results, *humans]  # type: ignore[list-item]
-        for note in eval_notes(results, wide):
-            console.print(note, highlight=False)
+            for h in humans:
+                if h.check_error:
+                    console.print(f"[red]{h.ref}: {h.check_error}[/]", highlight=False)
         for r in results:
-            if getattr(r, "signature", None) is not None:
+            if r.signature is not None:
                 mark = "[green]signed[/]" if r.signature["status"] == "signed" else f"[red]{r.signature['status']}[/]"
                 console.print(f"{r.ref}: signature {mark}")
+        total = len(results) + len(humans)
         console.print(
-            f"[green]all {len(results)} task(s) ok[/]"
+            f"[green]all {total} task(s) ok[/]"
             if not failed
-            else f"[bold red]{len(failed)} of {len(results)} task(s) regressed, failed a check or lack a trusted signature[/]"
+            else f"[bold red]{len(failed)} of {total} task(s) regressed, failed a check or lack a trusted signature[/]"
         )
     if failed:
         raise typer.Exit(1)

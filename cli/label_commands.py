@@ -99,7 +99,8 @@ def label(
             session = session_for_run(run, advance)
     if host not in ("127.0.0.1", "localhost", "::1"):
         err_console.print(f"[yellow]binding {host}: anyone who can reach it and has the token can label[/]")
-    url = f"http://{host}:{port}/?token={session.token}" + (f"&rater={quote(rater)}" if rater else "")
+    shown = f"[{host}]" if ":" in host else host  # an IPv6 address in a URL takes brackets
+    url = f"http://{shown}:{port}/?token={session.token}" + (f"&rater={quote(rater)}" if rater else "")
     console.print(f"labelling {len(session.items)} rollouts of {session.title}: open {url}", highlight=False,
                   soft_wrap=True)
     console.print(f"labels: {session.store.path} (Ctrl-C stops; a restart resumes)", highlight=False, soft_wrap=True)

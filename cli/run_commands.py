@@ -36,15 +36,38 @@ def plan_from_file(path: Path, catalog: Any) -> Any:
 
     mission, subs = read_plan_file(path)
     plan = Plan(mission=mission or " then ".join(s["task"] for s in subs), planner=f"file {path.name}")
+    from goalbank.errors import GoalbankError
+
     for s in subs:
         entry = catalog.by_name(s["task"])
         if entry is None:
             plan.missing.append(f"{s['task']!r} (no such task in the bank)")
             continue
+        timeout = s.get("timeout", entry.max_steps)
+        if not isinstance(timeout, int) or isinstance(timeout, bool) or timeout < 1:
+            raise GoalbankError(f"{path}: subtask {s['task']!r}: timeout must be a positive whole number of steps, "
+                                f"not {timeout!r}", hint="e.g. timeout = 64, or leave it out (the task's max_steps)")
         check = {k: entry.env[k] for k in ("instr", "color", "obj_type") if k in entry.env}
-        plan.subtasks.append(SubTask(entry.task, check, entry.phrases[0] if entry.phrases else entry.task,
-                                     int(s.get("timeout", entry.max_steps))))
+        plan.subtasks.append(SubTask(entry.task, check, entry.phrases[0] if entry.phrases else entry.task, timeout))
     return plan
+
+
+def check_mission(plan: Any) -> None:
+    """What the mission environment can verify, checked before anything runs."""
+    from goalbank.errors import GoalbankError
+
+    incomplete = [s.task for s in plan.subtasks if set(s.check) != {"instr", "color", "obj_type"}]
+    if incomplete:
+        raise GoalbankError(f"the specs of {', '.join(incomplete)} do not say instr, color and obj_type in [env]",
+                            hint="a mission's sub-tasks must name what the environment checks")
+    kinds = [(s.check["instr"], s.check["color"], s.check["obj_type"]) for s in plan.subtasks]
+    if not 1 <= len(kinds) <= 4:
+        raise GoalbankError(f"a mission has 1 to 4 sub-tasks, this plan has {len(kinds)}", hint="split the mission")
+    if any(k[0] == "pickup" for k in kinds[:-1]):
+        raise GoalbankError("only a mission's last sub-task may be a pickup: the agent carries one object and cannot "
+                            "drop it", hint="put the pickup last, e.g. 'go to the grey key, then pick up the blue box'")
+    if len({k[1:] for k in kinds}) != len(kinds):
+        raise GoalbankError("a mission's sub-tasks must name different objects", hint="name each object once")
 
 
 class FixedPlanner:
@@ -57,6 +80,17 @@ class FixedPlanner:
 
     def plan(self, mission: str, catalog: Any) -> Any:
         return self.fixed
+
+
+def probe_video(factory: Any, seed: int) -> None:
+    """Fail before any episode runs if the environment cannot be filmed."""
+    from goalbank.runtime.video import RecordingPool
+
+    probe = RecordingPool(factory, 1)
+    try:
+        probe.reset(0, seed)
+    finally:
+        probe.close()
 
 
 def mission_table(outcomes: list[Any]) -> Table:
@@ -153,6 +187,8 @@ def run_task(gb: Any, task: str, episodes: int, split: str, follow: str, envs: i
     agent.set_task(ref.split("@")[0])
     seeds = spec.split(split).seeds.seeds(episodes)
     factory = env_factory(spec, split, policy)
+    if video is not None:
+        probe_video(factory, seeds[0])
     with make_progress(err_console) as progress, bar(progress, f"run {spec.name}", len(seeds)) as advance:
         pool = SerialEnvPool(factory, min(envs, len(seeds)))
         try:
@@ -162,10 +198,13 @@ def run_task(gb: Any, task: str, episodes: int, split: str, follow: str, envs: i
     gifs = []
     if video is not None:
         recorder = RecordingPool(factory, 1)
-        video_agent, _, _ = build_agent(gb, ref, 1, follow, None, adapter_option, trusted, EVAL_SALT)
-        video_agent.set_task(ref.split("@")[0])
-        run_task_episodes(video_agent, recorder, seeds[:video_episodes], spec.max_steps)
-        gifs = [str(p) for p in recorder.save(video, spec.name)]
+        try:
+            video_agent, _, _ = build_agent(gb, ref, 1, follow, None, adapter_option, trusted, EVAL_SALT)
+            video_agent.set_task(ref.split("@")[0])
+            run_task_episodes(video_agent, recorder, seeds[:video_episodes], spec.max_steps)
+            gifs = [str(p) for p in recorder.save(video, spec.name)]
+        finally:
+            recorder.close()
     values = [float(bool(r.success)) for r in records]
     versions = sorted({v for r in records for v in r.versions})
     if json_out:
@@ -203,6 +242,7 @@ def run_mission(gb: Any, mission: str | None, plan_path: Path | None, episodes: 
         raise PlanNotRunnableError(
             f"the plan cannot run: {'; '.join(plan.missing) or 'it has no sub-tasks'}",
             hint=f"the bank's tasks are: {', '.join(catalog.names()) or 'none'}; tune the missing ones, or rephrase")
+    check_mission(plan)
     first = catalog.by_name(plan.subtasks[0].task)
     families = {catalog.by_name(s.task).family for s in plan.subtasks}  # type: ignore[union-attr]
     if len(families) != 1:
@@ -214,12 +254,16 @@ def run_mission(gb: Any, mission: str | None, plan_path: Path | None, episodes: 
                             hint="missions run on the embedded default (babyai); see docs/deployment.md")
     ref = f"{plan.subtasks[0].task}@{follow}" if follow in gb.aliases(plan.subtasks[0].task) else plan.subtasks[0].task
     agent, _, spec = build_agent(gb, ref, min(envs, episodes), follow, audit, adapter_option, trusted, "run")
+    for sub in plan.subtasks:  # every goal checked (integrity, policy, signature) before the first step
+        agent.resolve(agent.request_for(sub.task))
     room = spec.split("id").options
     factory = family.load("missions")(
         subtasks=[{**s.check, "phrase": s.phrase} for s in plan.subtasks],
         room_size=room.get("room_size", 8), num_dists=max(0, room.get("num_dists", 8) - len(plan.subtasks)),
         max_steps=sum(s.timeout for s in plan.subtasks))
     seeds = list(range(MISSION_SEED0, MISSION_SEED0 + episodes))
+    if video is not None:
+        probe_video(factory, seeds[0])
     fixed = FixedPlanner(plan)
     with make_progress(err_console) as progress, bar(progress, "missions", len(seeds)) as advance:
         pool = SerialEnvPool(factory, min(envs, len(seeds)))
@@ -230,9 +274,13 @@ def run_mission(gb: Any, mission: str | None, plan_path: Path | None, episodes: 
     gifs = []
     if video is not None:
         recorder = RecordingPool(factory, 1)
-        video_agent, _, _ = build_agent(gb, ref, 1, follow, None, adapter_option, trusted, "run")
-        run_missions(video_agent, recorder, seeds[:video_episodes], fixed, catalog)
-        gifs = [str(p) for p in recorder.save(video, "mission")]
+        try:
+            video_agent, _, _ = build_agent(gb, ref, 1, follow, None, adapter_option, trusted, "run")
+            video_agent.set_task(plan.subtasks[0].task)
+            run_missions(video_agent, recorder, seeds[:video_episodes], fixed, catalog)
+            gifs = [str(p) for p in recorder.save(video, "mission")]
+        finally:
+            recorder.close()
     if json_out:
         return print_json({"plan": plan.to_dict(), "videos": gifs, "outcomes": [o.to_dict() for o in outcomes],
                            "success": sum(o.success for o in outcomes) / len(outcomes), "events": agent.audit.events})

@@ -22,14 +22,15 @@ class HumanVerdict:
     ref: str
     rating: dict[str, Any] | None
     against: dict[str, dict[str, Any]] = field(default_factory=dict)  # other version -> its rating and verdict
+    check_error: str | None = None  # the goal failed its integrity or signature check
 
     @property
     def failed(self) -> bool:
-        return any(v["verdict"] == "worse" for v in self.against.values())
+        return self.check_error is not None or any(v["verdict"] == "worse" for v in self.against.values())
 
     def to_dict(self) -> dict[str, Any]:
         return {"task": self.task, "ref": self.ref, "rating": self.rating, "against": self.against,
-                "failed": self.failed}
+                "check_error": self.check_error, "failed": self.failed}
 
 
 def is_people_ranked(bank: Any, task: str, alias: str | None) -> bool:
@@ -39,17 +40,31 @@ def is_people_ranked(bank: Any, task: str, alias: str | None) -> bool:
         return False
 
 
-def human_verdicts(bank: Any, tasks: list[str], alias: str | None) -> list[HumanVerdict]:
+def human_verdicts(bank: Any, tasks: list[str], alias: str | None,
+                   trusted_keys: list[str] | None = None) -> list[HumanVerdict]:
+    """The deployed version of each task against the versions its newest session compared it
+    with, both ratings from that one session (ratings of different sessions are not on one
+    scale). The goal is read and checked as any deployed goal is (integrity; signatures with
+    `trusted_keys`)."""
+    from goalbank.bank.ratings import sessions
+    from goalbank.bank.signing import TrustedKeys, require_trusted
+    from goalbank.errors import GoalbankError
+
     out = []
     for task in tasks:
         t, version = bank.resolve(default_ref(bank, task, alias))
-        ratings = human_ratings(bank, t)
-        mine = ratings.get(version)
+        mine = human_ratings(bank, t).get(version)
         v = HumanVerdict(t, f"{t}:v{version}", mine)
+        try:
+            record = bank.get(v.ref)
+            if trusted_keys:
+                require_trusted(bank, record.meta, TrustedKeys.load(trusted_keys))
+        except GoalbankError as e:
+            v.check_error = e.message
         if mine is not None:
-            for other in mine["against"]:
-                theirs = ratings.get(int(other[1:]))
-                if theirs is not None:
+            session = next(s for s in sessions(bank, t) if s["session"] == mine["session"])
+            for other, theirs in session["ratings"].items():
+                if other != f"v{version}":
                     v.against[f"{t}:{other}"] = {**theirs, "verdict": verdict(mine, theirs)}
         out.append(v)
     return out

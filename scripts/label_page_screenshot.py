@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-TASK = "goto_yellow_ball_clear_of_walls"
+TASK = "clear_of_walls"
 
 
 def main() -> None:

@@ -23,7 +23,7 @@ from goalbank.labelling.store import LabelStore
 
 pytestmark = pytest.mark.browser
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-TASK = "goto_yellow_ball_clear_of_walls"
+TASK = "clear_of_walls"
 
 
 def free_port() -> int:

@@ -18,7 +18,7 @@ from goalbank.labelling.store import LabelStore
 from goalbank.pairs import load_labelled_pairs
 
 pytest.importorskip("starlette")
-TASK = "goto_yellow_ball_clear_of_walls"
+TASK = "clear_of_walls"
 
 
 def test_labels_are_appended_fsynced_undone_and_survive_a_cut_write(tmp_path: Path) -> None:
@@ -45,9 +45,9 @@ def test_labels_are_appended_fsynced_undone_and_survive_a_cut_write(tmp_path: Pa
 
 def test_ratings_follow_the_judgements_and_choice_prefers_uncertain_pairs(tmp_path: Path) -> None:
     store = LabelStore(tmp_path / "l.jsonl")
-    for _ in range(6):
-        store.add("ana", "a", "b", "left", "tune")
-        store.add("ana", "b", "c", "left", "tune")
+    for i in range(6):  # six raters agree
+        store.add(f"r{i}", "a", "b", "left", "tune")
+        store.add(f"r{i}", "b", "c", "left", "tune")
     r = rate(store.labels())
     assert r["a"].mu > r["b"].mu > r["c"].mu and r["a"].sigma < 25 / 3
     # with a and c well separated, the next pair is never the settled (a, c) while a new item waits
@@ -206,3 +206,14 @@ def test_a_blind_comparison_rates_versions_in_the_bank_and_eval_reports_it(tmp_p
     assert json.loads(shown.stdout)["human"]["mu"] == pytest.approx(rated[2]["mu"])
     assert "(people)" in run_cli("list", TASK, bank=bank.root).stdout
     assert run_cli("verify", bank=bank.root).returncode == 0
+
+
+def test_a_pair_is_judged_once_per_rater(tmp_path: Path) -> None:
+    store = LabelStore(tmp_path / "l.jsonl")
+    store.add("ana", "a", "b", "left", "tune")
+    with pytest.raises(GoalbankError, match="judged this pair already"):
+        store.add("ana", "b", "a", "right", "tune")  # the same pair, sides swapped (a second tab)
+    store.add("bo", "a", "b", "right", "tune")  # another rater may
+    store.undo("ana")
+    store.add("ana", "a", "b", "equal", "tune")  # after an undo, again
+    assert [(lab.rater, lab.answer) for lab in store.labels()] == [("bo", "right"), ("ana", "equal")]

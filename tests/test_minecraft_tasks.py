@@ -126,5 +126,5 @@ def test_goalbank_tasks_filters_by_family_and_readiness() -> None:
     bad = run_cli("tasks", "--family", "nope")
     assert bad.returncode == 2 and "unknown adapter family 'nope'" in bad.stderr and "babyai" in bad.stderr
     assert "Traceback" not in bad.stderr and not bad.stdout
-    wide = CliRunner().invoke(app, ["tasks", "--wide", "--family", "babyai"], terminal_width=200).output
+    wide = run_cli("tasks", "--wide", "--family", "babyai").stdout  # 200 columns: nothing wraps
     assert "fetch the golden key" in wide and "metric" in wide

@@ -315,3 +315,46 @@ def test_mission_env_reports_each_sub_task_with_minigrid_verifiers() -> None:
         make_mission_env(subtasks=[{"instr": "pickup", "color": "blue", "obj_type": "box"},
                                    {"instr": "goto", "color": "grey", "obj_type": "key"}])
     assert np.asarray(obs["image"]).shape == (7, 7, 3)
+
+
+def test_a_plans_later_sub_tasks_are_fixed_at_the_episode_start(toy_bank) -> None:
+    """Every goal an episode will serve is fixed when it starts: a later sub-task's alias moved
+    mid-episode is picked up by the next episode, never by this one."""
+    bank, adapter, _ = toy_bank
+    left = load_task("toy_left")
+
+    def put_left(text: str) -> int:
+        return bank.put("toy_left", adapter.initial_goal({"kind": "text", "text": text}), prompt=left.prompt,
+                        adapter="toy", policy_fingerprint=adapter.fingerprint, method="hand",
+                        config={"task_spec": left.to_dict()}).version
+
+    bank.tag(f"toy_left:v{put_left('left')}", "prod")
+    agent = GoalAgent(adapter, bank, follow="prod")
+    agent.set_task("toy_right")
+    agent.begin_episode(0, seed=1, later_tasks=["toy_left"])
+    bank.tag(f"toy_left:v{put_left('go left')}", "prod")  # moved while the episode runs
+    assert agent.set_task("toy_left", slots=[0]).ref == "toy_left:v1"
+    record = agent.end_episode(0, success=True)
+    assert record.versions == ["toy_right:v1", "toy_left:v1"]
+    agent.set_task("toy_right")
+    agent.begin_episode(0, seed=2, later_tasks=["toy_left"])
+    assert agent.set_task("toy_left", slots=[0]).ref == "toy_left:v2"
+    assert [e["kind"] for e in agent.audit.events] == ["alias_moved"]
+
+
+def test_cli_mission_input_errors_are_clear_and_run_nothing(babyai_bank, tmp_path: Path) -> None:
+    bank, _ = babyai_bank
+    audit = tmp_path / "audit.jsonl"
+    cases = [
+        (["--mission", "collect the blue cube, then walk over to the gray key"], "only a mission's last sub-task"),
+        (["--mission", "walk over to the gray key", "--planner", "llm", "--llm-command", "no-such-model-cli"],
+         "was not found"),
+        (["--mission", "x", "--planner", "llm", "--llm-command", "'unbalanced"], "quoting"),
+    ]
+    plan = tmp_path / "plan.toml"
+    plan.write_text('[[subtask]]\ntask = "goto_grey_key"\ntimeout = 0\n')
+    cases.append((["--plan", str(plan)], "positive whole number"))
+    for args, message in cases:
+        r = run_cli("run", *args, "--audit", str(audit), bank=bank.root)
+        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+    assert not audit.exists()  # nothing ran, nothing was half-written

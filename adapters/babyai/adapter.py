@@ -160,8 +160,8 @@ class BabyAIAdapter(PolicyAdapter):
 
     @contextmanager
     def rollout_session(self, goal: torch.Tensor) -> Iterator[None]:
-        """Each distinct view's per-frame features are computed once per session
-        (`ViewMemo`): 1.3x more steps/s on a poor prompt's rollouts (benchmarks/rollout_rate.py)."""
+        """Each distinct view's per-frame features are computed once per session (`ViewMemo`),
+        and conv1 runs as table lookups (`LookupEncoder`); benchmarks/rollout_rate.py measures it."""
         self.view_memo = ViewMemo(goal, encoder=self.policy.lookup_encoder())
         try:
             yield

@@ -4,8 +4,8 @@ A BabyAI cell is an (object, colour, state) triple, 198 kinds in all, and `conv1
 through three embeddings, so its output at a cell is the bias plus, for each of the 9 offsets
 of its 3x3 window, a vector that depends only on that offset and the neighbour's kind. The
 tables of those vectors are built once per rollout session from the current weights, and
-`conv1` becomes one `embedding_bag` sum over 9 rows: 3x faster on a 64-view batch, equal to the
-conv up to float rounding (a test checks 1e-5). Tuning still runs the conv (it needs gradients
+`conv1` becomes one `embedding_bag` sum over 9 rows instead of a convolution over 48 channels,
+equal to the conv up to float rounding (a test checks 1e-5). Tuning still runs the conv (it needs gradients
 only for the goal, but must match the policy's definition exactly).
 """
 

@@ -138,6 +138,9 @@ class MissionLevel(RoomGridLevel):
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = super().step(action)
+        if action == self.actions.drop:  # a dropped object moved: as minigrid does for its own instrs
+            for v in self.subtask_verifiers:
+                self.update_objs_poss(v)
         obs["mission"] = self.mission
         info["subtask_status"] = {s.key(): v.verify(action) for s, v in zip(self.subtasks, self.subtask_verifiers,
                                                                               strict=True)}

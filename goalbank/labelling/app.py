@@ -67,7 +67,7 @@ def refuse(status: int, message: str) -> JSONResponse:
 def create_app(session: LabelSession) -> Starlette:
     def token_ok(request: Request, header: bool) -> bool:
         given = request.headers.get(HEADER) if header else request.query_params.get("token")
-        return given is not None and secrets.compare_digest(given, session.token)
+        return given is not None and secrets.compare_digest(given.encode(), session.token.encode())
 
     def same_origin(request: Request) -> bool:
         origin = request.headers.get("origin")

@@ -117,7 +117,8 @@ def store_ratings(bank: Any, folder: Path) -> dict[str, Any] | None:
     if not ratings:
         return None
     body = json.loads((folder / "compare.json").read_text())
-    session = f"{folder.name}-{details['labels']}"
+    labels = LabelStore(folder / "labels.jsonl").labels()  # the answers in force, after any undo
+    session = f"{folder.name}-{hashlib.sha256(' '.join(lab.id for lab in labels).encode()).hexdigest()[:12]}"
     with contextlib.suppress(AlreadyExists):  # these very labels were stored before: nothing new to keep
         store_session(bank, body["task"], session, ratings, details)
     return {"session": session, "ratings": ratings, **details}

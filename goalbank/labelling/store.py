@@ -46,7 +46,8 @@ class LabelStore:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self.lock = threading.Lock()
+        self.lock = threading.Lock()  # one append at a time
+        self.write_lock = threading.RLock()  # a check and its append together (add, undo)
 
     def rows(self) -> list[dict[str, Any]]:
         if not self.path.exists():
@@ -76,7 +77,8 @@ class LabelStore:
                 os.close(fd)
 
     def repair_tail(self) -> None:
-        """Drop a partial last line (a write cut by a kill) before appending after it."""
+        """Before appending after a write cut by a kill: a last line that is a whole record only
+        lacks its newline (add it: `rows` already counts it); a partial one is dropped."""
         if not self.path.exists() or self.path.stat().st_size == 0:
             return
         with self.path.open("rb+") as f:
@@ -84,21 +86,32 @@ class LabelStore:
             if f.read(1) == b"\n":
                 return
             data = f.seek(0) or f.read()
-            f.seek(data.rfind(b"\n") + 1)
-            f.truncate()
+            start = data.rfind(b"\n") + 1
+            try:
+                json.loads(data[start:])
+                f.write(b"\n")
+            except ValueError:
+                f.seek(start)
+                f.truncate()
 
     def add(self, rater: str, left: str, right: str, answer: str, mode: str) -> Label:
+        """Record one answer; a pair this rater has judged already (two tabs, a double submit,
+        a replayed request) is refused, so every rater judges a pair once."""
         if answer not in ANSWERS:
             raise GoalbankError(f"answer {answer!r} is not one of {', '.join(ANSWERS)}", hint="send left, right, equal or skip")
-        label = Label(uuid.uuid4().hex, rater, time.time(), left, right, answer, mode)
-        self.append({"kind": "label", **label.__dict__})
+        with self.write_lock:
+            if any(lab.rater == rater and {lab.left, lab.right} == {left, right} for lab in self.labels()):
+                raise GoalbankError(f"{rater} has judged this pair already", hint="undo it first to answer again")
+            label = Label(uuid.uuid4().hex, rater, time.time(), left, right, answer, mode)
+            self.append({"kind": "label", **label.__dict__})
         return label
 
     def undo(self, rater: str) -> Label | None:
         """Withdraw `rater`'s last label that is still in force (None: nothing to undo)."""
-        last = next((lab for lab in reversed(self.labels()) if lab.rater == rater), None)
-        if last is not None:
-            self.append({"kind": "undo", "target": last.id, "rater": rater, "at": time.time()})
+        with self.write_lock:
+            last = next((lab for lab in reversed(self.labels()) if lab.rater == rater), None)
+            if last is not None:
+                self.append({"kind": "undo", "target": last.id, "rater": rater, "at": time.time()})
         return last
 
     def labels(self) -> list[Label]:

@@ -55,7 +55,9 @@ class Slot:
     generator: torch.Generator | None = None
     steps: int = 0
     seed: int | None = None
-    served_refs: list[str] = field(default_factory=list)
+    #: the versions this episode serves, by request, fixed at its start (a planner's later
+    #: sub-tasks included): an alias moved by then is picked up only at the next episode
+    pinned: dict[str, ServedGoal] = field(default_factory=dict)
 
 
 class GoalAgent:
@@ -122,36 +124,52 @@ class GoalAgent:
         version it resolved to last is reused (aliases move in `begin_episode`). Raises a
         GoalbankError, changing nothing, if the goal cannot be read or fails its checks."""
         request = self.request_for(ref)
-        served = self.cache.get(self.resolved.get(request, "")) or self.resolve(request)
-        for i in self.slot_indices(slots):
+        indices = self.slot_indices(slots)
+        pinned = [self.slots[i].pinned.get(request) for i in indices if self.slots[i].episode is not None]
+        served = (pinned[0] if pinned and pinned[0] is not None
+                  else self.cache.get(self.resolved.get(request, "")) or self.resolve(request))
+        for i in indices:
             slot = self.slots[i]
-            slot.request, slot.served = request, served
+            slot.request, slot.served = request, slot.pinned.get(request, served) if slot.episode else served
             self.state = self.policy.reset_state(self.state, i)
             if slot.episode is not None:
                 slot.episode.switch(served.ref, slot.steps)
         self.batch_goal = None
         return served
 
-    def follow_alias(self, i: int) -> None:
-        """At an episode boundary: pick up a moved alias, or stay on the last good version."""
-        slot = self.slots[i]
-        if slot.request is None or parse_ref(slot.request).alias is None:
-            return
+    def refreshed(self, request: str, current: ServedGoal | None) -> ServedGoal:
+        """At an episode boundary: `request` resolved again (a moved alias picked up), or, if the
+        bank cannot be read or the new version fails its checks, `current` (logged). Raises only
+        when there is no good version to stay on."""
+        if parse_ref(request).alias is None and current is not None:
+            return current
         try:
-            served = self.resolve(slot.request)
-        except (GoalbankError, OSError) as e:
+            served = self.resolve(request)
+        except Exception as e:  # any storage backend's failure: never leave the agent without a goal
             message = getattr(e, "message", str(e))
-            self.audit.event("alias_check_failed", request=slot.request, kept=slot.served.ref if slot.served else None,
+            self.audit.event("alias_check_failed", request=request, kept=current.ref if current else None,
                              error=message)
-            self.log(f"{slot.request}: {message}; staying on {slot.served.ref if slot.served else 'no goal'}")
-            if slot.served is None:
+            self.log(f"{request}: {message}; staying on {current.ref if current else 'no goal'}")
+            if current is None:
                 raise
-            return
-        if slot.served is not None and served.ref != slot.served.ref:
-            self.audit.event("alias_moved", request=slot.request, old=slot.served.ref, new=served.ref)
-            self.log(f"{slot.request} moved: {slot.served.ref} -> {served.ref}")
+            return current
+        if current is not None and served.ref != current.ref:
+            self.audit.event("alias_moved", request=request, old=current.ref, new=served.ref)
+            self.log(f"{request} moved: {current.ref} -> {served.ref}")
             self.batch_goal = None
-        slot.served = served
+        return served
+
+    def follow_alias(self, i: int, requests: Sequence[str] = ()) -> None:
+        """Fix the versions slot `i`'s next episode serves: its task and any later ones."""
+        slot = self.slots[i]
+        assert slot.request is not None
+        slot.served = self.refreshed(slot.request, slot.served)
+        pinned = {slot.request: slot.served}
+        for request in requests:
+            if request not in pinned:
+                last = slot.pinned.get(request) or self.cache.get(self.resolved.get(request, ""))
+                pinned[request] = self.refreshed(request, last)
+        slot.pinned = pinned
 
     # --- episodes -----------------------------------------------------------------------------
     def slot_indices(self, slots: Sequence[int] | None) -> list[int]:
@@ -161,16 +179,19 @@ class GoalAgent:
                                 hint="use 0 .. num_envs - 1")
         return indices
 
-    def begin_episode(self, slot: int = 0, seed: int | None = None) -> EpisodeRecord:
-        """Start an episode in `slot`: alias follow-up, fresh recurrent state, the action RNG
-        (a function of `seed` and the salt, as in evaluation, when a seed is given)."""
+    def begin_episode(self, slot: int = 0, seed: int | None = None, later_tasks: Sequence[str] = ()) -> EpisodeRecord:
+        """Start an episode in `slot`: alias follow-up for its task and for `later_tasks` (a
+        plan's next sub-tasks, so that they too are fixed for the whole episode), fresh recurrent
+        state, the action RNG (a function of `seed` and the salt, as in evaluation)."""
         from goalbank.rollout import action_generator
 
         (i,) = self.slot_indices([slot])
         s = self.slots[i]
         if s.served is None:
             raise GoalbankError(f"slot {i} has no goal", hint="call set_task(ref) first")
-        self.follow_alias(i)
+        if s.episode is not None:  # never silently dropped from the audit trail
+            self.end_episode(i, outcome="abandoned")
+        self.follow_alias(i, [self.request_for(t) for t in later_tasks])
         self.state = self.policy.reset_state(self.state, i)
         self.episodes_started += 1
         s.steps, s.seed = 0, seed
@@ -183,9 +204,10 @@ class GoalAgent:
     def end_episode(self, slot: int = 0, *, success: bool | None = None, ret: float | None = None,
                     outcome: str = "", **extra: Any) -> EpisodeRecord:
         """Close `slot`'s episode and append it to the audit trail."""
-        s = self.slots[slot]
+        (i,) = self.slot_indices([slot])
+        s = self.slots[i]
         if s.episode is None:
-            raise GoalbankError(f"slot {slot} has no episode in progress", hint="call begin_episode(slot) first")
+            raise GoalbankError(f"slot {i} has no episode in progress", hint="call begin_episode(slot) first")
         record = s.episode.close(steps=s.steps, success=success, ret=ret, outcome=outcome, **extra)
         self.audit.append(record)
         s.episode = None

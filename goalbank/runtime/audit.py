@@ -58,9 +58,15 @@ class AuditLog:
             path.parent.mkdir(parents=True, exist_ok=True)
 
     def write(self, row: dict[str, Any]) -> None:
-        if self.path is not None:
-            with self.path.open("a") as f:
-                f.write(json.dumps(row, default=str) + "\n")
+        if self.path is None:
+            return
+        with self.path.open("ab+") as f:
+            end = f.seek(0, 2)
+            cut = False
+            if end > 0:  # a line cut by a crash is closed before the next row
+                f.seek(end - 1)
+                cut = f.read(1) != b"\n"
+            f.write((b"\n" if cut else b"") + (json.dumps(row, default=str) + "\n").encode())
 
     def append(self, record: EpisodeRecord) -> None:
         self.episodes.append(record)
@@ -77,4 +83,11 @@ class AuditLog:
 
     @staticmethod
     def read(path: Path) -> list[dict[str, Any]]:
-        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        """Every row; a line cut by a crash (at the end, or before a later row) is skipped."""
+        rows = []
+        for line in path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        return rows

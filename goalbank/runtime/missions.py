@@ -83,7 +83,7 @@ class MissionRunner:
                                            missing=plan.missing or ["the plan is empty"]))
                 continue
             self.agent.set_task(plan.subtasks[0].task, slots=[i])
-            self.agent.begin_episode(i, seed=seed)
+            self.agent.begin_episode(i, seed=seed, later_tasks=[s.task for s in plan.subtasks[1:]])
             self.slots[i] = MissionSlot(seed, plan, [SubTaskOutcome(s.task) for s in plan.subtasks])
             self.slots[i].outcomes[0].served = self.agent.slots[i].served.ref  # type: ignore[union-attr]
             self.obs[i] = obs
@@ -99,7 +99,7 @@ class MissionRunner:
         assert s is not None
         in_order = all(o.status == "done" for o in s.outcomes)
         if s.index < len(s.outcomes) and s.outcomes[s.index].status == "not reached":
-            s.outcomes[s.index].status = "ended" if outcome == "ended" else outcome
+            s.outcomes[s.index].status = outcome if outcome in ("timeout", "failed") else "ended"
         result = MissionOutcome(s.seed, s.plan.mission, outcome, success, in_order, s.steps, s.outcomes)
         self.agent.end_episode(i, success=success, outcome=outcome, mission=s.plan.mission,
                                subtasks=[asdict(o) for o in s.outcomes])

@@ -29,8 +29,21 @@ Reply with only a JSON list of task names, in the order the agent must do them."
 def command_completion(command: str, timeout: float = 60.0) -> Callable[[str], str]:
     """`complete` that runs `command` (the prompt on stdin, the reply on stdout)."""
 
+    try:
+        argv = shlex.split(command)
+    except ValueError as e:
+        raise GoalbankError(f"cannot read --llm-command {command!r}: {e}", hint="check its quoting") from None
+    if not argv:
+        raise GoalbankError("--llm-command is empty", hint="name a program that prints a JSON list of task names")
+
     def complete(prompt: str) -> str:
-        r = subprocess.run(shlex.split(command), input=prompt, capture_output=True, text=True, timeout=timeout)
+        try:
+            r = subprocess.run(argv, input=prompt, capture_output=True, text=True, timeout=timeout)
+        except FileNotFoundError:
+            raise GoalbankError(f"the planner command {argv[0]!r} was not found", hint="check --llm-command") from None
+        except subprocess.TimeoutExpired:
+            raise GoalbankError(f"the planner command gave no answer within {timeout:.0f} s",
+                                hint="use a faster model or command") from None
         if r.returncode != 0:
             raise GoalbankError(f"the planner command exited {r.returncode}: {r.stderr.strip()[-300:]}",
                                 hint="check --llm-command; it must print a JSON list of task names")
