@@ -202,6 +202,8 @@ def test_a_blind_comparison_rates_versions_in_the_bank_and_eval_reports_it(tmp_p
     (people,) = json.loads(r.stdout)["people_ranked"]
     assert people["ref"] == f"{TASK}:v2" and people["against"][f"{TASK}:v1"]["verdict"] in ("better", "no clear difference")
     assert r.returncode == 0
+    table = run_cli("eval", TASK, bank=bank.root)  # the table, as a person reads it
+    assert table.returncode == 0 and "people-ranked" in table.stdout and "Traceback" not in table.stderr
     shown = run_cli("show", f"{TASK}:v2", "--json", bank=bank.root)
     assert json.loads(shown.stdout)["human"]["mu"] == pytest.approx(rated[2]["mu"])
     assert "(people)" in run_cli("list", TASK, bank=bank.root).stdout
