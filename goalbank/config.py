@@ -130,6 +130,10 @@ class TuneConfig:
     holdout: float = 0.2  # share of pairs held out to pick the best goal
     # "heldout_loss" (official code: best held-out pair loss) | "validation" (rollouts on val seeds)
     checkpoint_select: str = "heldout_loss"
+    # a people-ranked round has no reward for validation rollouts: "heldout_loss" keeps the
+    # checkpoint best on held-out labelled pairs (and stores nothing if none beats g_ref);
+    # "last" keeps the final epoch and leaves the verdict to people's blind comparison
+    labelled_select: str = "heldout_loss"
     checkpoints: int = 5  # with checkpoint_select="validation": evenly spaced epochs, plus g_ref and best
     patience: int = 0  # stop after this many epochs without held-out improvement (0: never)
     collapse_nats: float = 1.0  # stop if winners' mean per-step log-prob falls by more than this
@@ -176,6 +180,8 @@ class TuneConfig:
             problems.append(
                 f"checkpoint_select must be one of {', '.join(CHECKPOINT_SELECTS)}, not {self.checkpoint_select!r}"
             )
+        if self.labelled_select not in ("heldout_loss", "last"):
+            problems.append(f"labelled_select must be heldout_loss or last, not {self.labelled_select!r}")
         if self.pair_mode not in PAIR_MODES:
             problems.append(f"pair_mode must be one of {', '.join(PAIR_MODES)}, not {self.pair_mode!r}")
         if self.stop_rule not in STOP_RULES:

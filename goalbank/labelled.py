@@ -136,22 +136,25 @@ def tune_from_labels(
         parent = store_prompt_goal(bank, ctx, g_ref, {})
     trainable = GoalTrainable(adapter, g_ref, cfg)
     opt = optimise_stage(ctx, trainable, collected, pairs)
-    # no reward, so no validation rollouts: the held-out labelled pairs pick the goal
-    by_pairs = replace(ctx, cfg=replace(cfg, checkpoint_select="heldout_loss", val_episodes=0))
-    verdict = select_and_gate(by_pairs, trainable, opt, ValidationScores(by_pairs), 1)
-    summary = {"run_dir": str(run), "optimize": opt.summary(), "pairs": len(pairs),
+    summary = {"run_dir": str(run), "optimize": opt.summary(), "pairs": len(pairs), "select": cfg.labelled_select,
                # per epoch: what decided the kept goal (epoch 0 is g_ref itself)
                "loss_by_epoch": [round(float(r["loss"]), 4) for r in opt.history],
                "heldout_loss_by_epoch": [round(float(r.get("heldout/loss", float("nan"))), 4) for r in opt.history]}
-    if not verdict.accepted:
-        log(f"no optimised goal beat g_ref on held-out labelled pairs; nothing stored ({run})")
-        return {"version": None, **summary}
+    if cfg.labelled_select == "last":  # people's blind comparison, not held-out pairs, is the judge
+        candidate = opt.checkpoints[max(opt.checkpoints)]
+    else:  # no reward, so no validation rollouts: the held-out labelled pairs pick the goal
+        by_pairs = replace(ctx, cfg=replace(cfg, checkpoint_select="heldout_loss", val_episodes=0))
+        verdict = select_and_gate(by_pairs, trainable, opt, ValidationScores(by_pairs), 1)
+        if not verdict.accepted:
+            log(f"no optimised goal beat g_ref on held-out labelled pairs; nothing stored ({run})")
+            return {"version": None, **summary}
+        candidate = verdict.candidate
     version = store_stage(
-        bank, ctx, verdict.candidate, method=f"pgt-{cfg.loss}-labelled", metrics={}, parent=parent,
+        bank, ctx, candidate, method=f"pgt-{cfg.loss}-labelled", metrics={}, parent=parent,
         provenance={
             "labels": str(Path(labels).resolve()), "rollout_dir": str(collected.rollouts.root),
             "n_rollouts": len(collected.trajectories), "pairs": len(pairs), "pair_mode": pairs.mode,
-            "goal_ref": label, "optimize": opt.summary(),
+            "goal_ref": label, "optimize": opt.summary(), "select": cfg.labelled_select,
         },
     )
     out = {"version": version, **summary}

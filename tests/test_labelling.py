@@ -219,3 +219,13 @@ def test_a_pair_is_judged_once_per_rater(tmp_path: Path) -> None:
     store.undo("ana")
     store.add("ana", "a", "b", "equal", "tune")  # after an undo, again
     assert [(lab.rater, lab.answer) for lab in store.labels()] == [("bo", "right"), ("ana", "equal")]
+
+
+def test_labelled_select_is_validated() -> None:
+    from goalbank.adapters.toy.adapter import ToyAdapter
+
+    from goalbank.config import TuneConfig
+
+    assert TuneConfig.resolve(ToyAdapter(), overrides={"labelled_select": "last"}).labelled_select == "last"
+    with pytest.raises(GoalbankError, match="labelled_select"):
+        TuneConfig.resolve(ToyAdapter(), overrides={"labelled_select": "best"})
