@@ -21,13 +21,16 @@ def _prompt_text(meta: GoalMeta) -> str:
     return p.get("text") if p.get("kind") == "text" else f"{p.get('kind')}: {p.get('path', '')}"
 
 
-def _metric_text(meta: GoalMeta, split: str, human: dict[str, Any] | None = None) -> str:
-    """A split's score; for a people-ranked version without one, its rating in the id column."""
+def _metric_text(meta: GoalMeta, split: str, human: dict[str, Any] | None = None, ci: bool = True) -> str:
+    """A split's score (with its CI unless `ci=False`); for a people-ranked version without
+    one, its rating in the id column."""
     m = meta.metrics.get(split)
     if not m and human is not None and split == "id":
         return f"μ {human['mu']:.1f}±{human['sigma']:.1f} (people)"
     if not m:
         return "-"
+    if not ci:
+        return f"{m['mean']:.3f}"
     ci = f" [{m['lo']:.3f}, {m['hi']:.3f}]" if "lo" in m and "hi" in m else ""
     return f"{m['mean']:.3f}{ci}"
 
@@ -43,6 +46,7 @@ def _signature_report(gb: Any, trusted: list[Path] | None, task: str | None) -> 
 
 def list_cmd(
     task: Annotated[str | None, typer.Argument(help="Show every version of this task.")] = None,
+    wide: Annotated[bool, typer.Option("--wide", help="Every column: version count, adapter, prompt, CIs.")] = False,
     bank: BankOption = None,
     json_out: JsonOption = False,
 ) -> None:
@@ -72,20 +76,20 @@ def list_cmd(
             )
         if json_out:
             return print_json(rows)
-        table = Table(title=f"{task} ({gb.location})")
-        for col in ("version", "parent", "aliases", "method", "created", "id", "ood"):
-            table.add_column(col)
+        console.print(f"{task} ({gb.location})", soft_wrap=True, highlight=False)
+        table = Table()
+        cols = ("version", "parent", "aliases", "method", "created", "id", "ood") if wide else \
+            ("version", "parent", "aliases", "method", "id", "ood")
+        for col in cols:
+            table.add_column(col, no_wrap=True)
         for r, info in zip(rows, infos, strict=True):
             meta, v = info.meta, info.version
-            table.add_row(
-                f"v{v}",
-                f"v{r['parent']}" if r["parent"] else "-",
-                ", ".join(r["aliases"]),
-                r["method"] or "-",
-                r["created_at"][:19],
-                _metric_text(meta, "id", r["human"]),
-                _metric_text(meta, "ood"),
-            )
+            cells = {
+                "version": f"v{v}", "parent": f"v{r['parent']}" if r["parent"] else "-",
+                "aliases": ", ".join(r["aliases"]), "method": r["method"] or "-", "created": r["created_at"][:19],
+                "id": _metric_text(meta, "id", r["human"], ci=wide), "ood": _metric_text(meta, "ood", ci=wide),
+            }
+            table.add_row(*(cells[c] for c in cols))
         console.print(table)
         return None
     from goalbank.bank.ratings import human_ratings
@@ -108,23 +112,24 @@ def list_cmd(
         )
     if json_out:
         return print_json([{k: v for k, v in r.items() if k != "_meta"} for r in rows])
-    table = Table(title=f"goal bank {gb.location}")
-    for col in ("task", "versions", "latest", "aliases", "adapter", "prompt", "id", "ood"):
-        table.add_column(col, overflow="fold")
+    table = Table()  # the location goes on its own line: a long path must not wrap into the title
+    # 80 columns by default: names and numbers never split, scores without their CIs (--wide)
+    cols = ("task", "versions", "latest", "aliases", "adapter", "prompt", "id", "ood") if wide else \
+        ("task", "latest", "aliases", "id", "ood")
+    for col in cols:
+        table.add_column(col, overflow="fold", no_wrap=col != "prompt")
     for r in rows:
-        table.add_row(
-            r["task"],
-            str(r["versions"]),
-            f"v{r['latest']}",
-            ", ".join(f"{a}→v{v}" for a, v in sorted(r["aliases"].items())),
-            r["adapter"],
-            _prompt_text(r["_meta"]),
-            _metric_text(r["_meta"], "id", r["human"]),
-            _metric_text(r["_meta"], "ood"),
-        )
+        cells = {
+            "task": r["task"], "versions": str(r["versions"]), "latest": f"v{r['latest']}",
+            "aliases": ", ".join(f"{a}→v{v}" for a, v in sorted(r["aliases"].items())), "adapter": r["adapter"],
+            "prompt": _prompt_text(r["_meta"]),
+            "id": _metric_text(r["_meta"], "id", r["human"], ci=wide), "ood": _metric_text(r["_meta"], "ood", ci=wide),
+        }
+        table.add_row(*(cells[c] for c in cols))
     if not rows:
         console.print(f"[dim]bank {gb.location} is empty[/]")
     else:
+        console.print(f"goal bank {gb.location}", soft_wrap=True, highlight=False)
         console.print(table)
     return None
 

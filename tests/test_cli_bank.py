@@ -151,3 +151,18 @@ def test_run_folders_beside_the_bank_are_not_bank_data(filled: GoalBank) -> None
     assert rep["ok"] and rep["checked_files"] == checked
     table = run_cli("list", bank=filled.root)
     assert table.returncode == 0 and f"goal bank {filled.location}" in table.stdout
+
+
+def test_list_fits_80_columns_and_wide_shows_everything(filled: GoalBank) -> None:
+    """Issue 16: at 80 columns a task name or a number is never split across lines."""
+    import re
+
+    for args in (["list"], ["list", "obsidian"]):
+        narrow = run_cli(*args, bank=filled.root, env={"COLUMNS": "80"}).stdout
+        assert max(len(line) for line in narrow.splitlines()) <= 80
+        assert "obsidian" in narrow and not re.search(r"\d\.\d*\s*│\s*\n", narrow)
+        rows = [line for line in narrow.splitlines() if line.startswith("│")]
+        assert all(re.search(r"│ [0-9.\-]+ |│ - ", row) or "μ" in row for row in rows if "0." in row)
+        wide = run_cli(*args, "--wide", bank=filled.root).stdout
+        assert "[" in wide  # the CIs
+    assert "prompt" in run_cli("list", "--wide", bank=filled.root).stdout

@@ -31,14 +31,20 @@ def next_pair(items: Sequence[str], labels: Sequence[Label], rater: str) -> tupl
     seen = {frozenset((lab.left, lab.right)) for lab in labels if lab.rater == rater}
     ratings = rate(labels)
     rng = rng_for(rater, len(labels))
+    pool = list(items)
+    n_pairs = len(pool) * (len(pool) - 1) // 2
+    if n_pairs <= CANDIDATES:  # few items: score every unjudged pair, so "finished" means all judged
+        candidates = [(a, b) for i, a in enumerate(pool) for b in pool[i + 1:]]
+        rng.shuffle(candidates)
+    else:
+        candidates = [tuple(rng.sample(pool, 2)) for _ in range(CANDIDATES)]
     best: tuple[float, tuple[str, str]] | None = None
-    for _ in range(CANDIDATES):
-        a, b = rng.sample(list(items), 2)
+    for a, b in candidates:
         if frozenset((a, b)) in seen:
             continue
         score = draw_probability(ratings.get(a, PRIOR), ratings.get(b, PRIOR))
         if best is None or score > best[0]:
-            best = (score, (a, b))
+            best = (score, (a, b) if rng.random() < 0.5 else (b, a))
     return best[1] if best else None
 
 
