@@ -44,6 +44,63 @@ def _signature_report(gb: Any, trusted: list[Path] | None, task: str | None) -> 
     return verify_signatures(gb, TrustedKeys.load(trusted), task)
 
 
+def version_rows(gb: Any, task: str) -> list[dict[str, Any]]:
+    """One task's versions, as `list TASK --json` prints them (`_meta` kept for the table)."""
+    from goalbank.bank.ratings import human_ratings
+
+    aliases, people = gb.aliases(task), human_ratings(gb, task)
+    return [
+        {"ref": f"{task}:v{info.version}", "version": info.version, "parent": info.meta.parent,
+         "method": info.meta.method, "created_at": info.meta.created_at,
+         "aliases": sorted(a for a, t in aliases.items() if t == info.version), "metrics": info.meta.metrics,
+         "human": people.get(info.version), "_meta": info.meta}
+        for info in gb.infos(task)
+    ]
+
+
+def task_rows(gb: Any) -> list[dict[str, Any]]:
+    """Every task's latest version, as `list --json` prints them (`_meta` kept for the table)."""
+    from goalbank.bank.ratings import human_ratings
+
+    rows = []
+    for t in gb.tasks():
+        info = gb.info(t)
+        rows.append({"task": t, "versions": len(gb.versions(t)), "latest": info.version, "aliases": gb.aliases(t),
+                     "adapter": info.meta.adapter, "prompt": info.meta.prompt, "metrics": info.meta.metrics,
+                     "human": human_ratings(gb, t).get(info.version), "_meta": info.meta})
+    return rows
+
+
+def version_cells(r: dict[str, Any], wide: bool) -> dict[str, str]:
+    meta = r["_meta"]
+    return {"version": f"v{r['version']}", "parent": f"v{r['parent']}" if r["parent"] else "-",
+            "aliases": ", ".join(r["aliases"]), "method": r["method"] or "-", "created": r["created_at"][:19],
+            "id": _metric_text(meta, "id", r["human"], ci=wide), "ood": _metric_text(meta, "ood", ci=wide)}
+
+
+def task_cells(r: dict[str, Any], wide: bool) -> dict[str, str]:
+    meta = r["_meta"]
+    return {"task": r["task"], "versions": str(r["versions"]), "latest": f"v{r['latest']}",
+            "aliases": ", ".join(f"{a}→v{v}" for a, v in sorted(r["aliases"].items())), "adapter": r["adapter"],
+            "prompt": _prompt_text(meta), "id": _metric_text(meta, "id", r["human"], ci=wide),
+            "ood": _metric_text(meta, "ood", ci=wide)}
+
+
+def cells_table(cols: tuple[str, ...], rows: list[dict[str, str]]) -> Table:
+    """80 columns by default: names and numbers never split (only a prompt folds); no title, so a
+    long bank path cannot wrap into it (it is printed on its own line)."""
+    table = Table()
+    for col in cols:
+        table.add_column(col, overflow="fold", no_wrap=col != "prompt")
+    for cells in rows:
+        table.add_row(*(cells[c] for c in cols))
+    return table
+
+
+def without_meta(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [{k: v for k, v in r.items() if k != "_meta"} for r in rows]
+
+
 def list_cmd(
     task: Annotated[str | None, typer.Argument(help="Show every version of this task.")] = None,
     wide: Annotated[bool, typer.Option("--wide", help="Every column: version count, adapter, prompt, CIs.")] = False,
@@ -54,85 +111,24 @@ def list_cmd(
     gb = open_bank(bank)
     gb.require_bank()  # a mistyped path must not pass as an empty bank
     if task is not None:
-        aliases = gb.aliases(task)
-        from goalbank.bank.ratings import human_ratings
-
-        rows = []
-        infos = gb.infos(task)
-        people = human_ratings(gb, task)
-        for info in infos:
-            meta, v = info.meta, info.version
-            rows.append(
-                {
-                    "ref": f"{task}:v{v}",
-                    "version": v,
-                    "parent": meta.parent,
-                    "method": meta.method,
-                    "created_at": meta.created_at,
-                    "aliases": sorted(a for a, t in aliases.items() if t == v),
-                    "metrics": meta.metrics,
-                    "human": people.get(v),
-                }
-            )
+        rows = version_rows(gb, task)
         if json_out:
-            return print_json(rows)
+            return print_json(without_meta(rows))
+        cols = ("version", "parent", "aliases", "method", *(("created",) if wide else ()), "id", "ood")
         console.print(f"{task} ({gb.location})", soft_wrap=True, highlight=False)
-        table = Table()
-        cols = ("version", "parent", "aliases", "method", "created", "id", "ood") if wide else \
-            ("version", "parent", "aliases", "method", "id", "ood")
-        for col in cols:
-            table.add_column(col, no_wrap=True)
-        for r, info in zip(rows, infos, strict=True):
-            meta, v = info.meta, info.version
-            cells = {
-                "version": f"v{v}", "parent": f"v{r['parent']}" if r["parent"] else "-",
-                "aliases": ", ".join(r["aliases"]), "method": r["method"] or "-", "created": r["created_at"][:19],
-                "id": _metric_text(meta, "id", r["human"], ci=wide), "ood": _metric_text(meta, "ood", ci=wide),
-            }
-            table.add_row(*(cells[c] for c in cols))
-        console.print(table)
+        console.print(cells_table(cols, [version_cells(r, wide) for r in rows]))
         return None
-    from goalbank.bank.ratings import human_ratings
-
-    rows = []
-    for t in gb.tasks():
-        info = gb.info(t)
-        rows.append(
-            {
-                "task": t,
-                "versions": len(gb.versions(t)),
-                "latest": info.version,
-                "aliases": gb.aliases(t),
-                "adapter": info.meta.adapter,
-                "prompt": info.meta.prompt,
-                "metrics": info.meta.metrics,
-                "human": human_ratings(gb, t).get(info.version),
-                "_meta": info.meta,
-            }
-        )
+    rows = task_rows(gb)
     if json_out:
-        return print_json([{k: v for k, v in r.items() if k != "_meta"} for r in rows])
-    table = Table()  # the location goes on its own line: a long path must not wrap into the title
-    # 80 columns by default: names and numbers never split, scores without their CIs (--wide)
-    cols = ("task", "versions", "latest", "aliases", "adapter", "prompt", "id", "ood") if wide else \
-        ("task", "latest", "aliases", "id", "ood")
-    for col in cols:
-        table.add_column(col, overflow="fold", no_wrap=col != "prompt")
-    for r in rows:
-        cells = {
-            "task": r["task"], "versions": str(r["versions"]), "latest": f"v{r['latest']}",
-            "aliases": ", ".join(f"{a}→v{v}" for a, v in sorted(r["aliases"].items())), "adapter": r["adapter"],
-            "prompt": _prompt_text(r["_meta"]),
-            "id": _metric_text(r["_meta"], "id", r["human"], ci=wide), "ood": _metric_text(r["_meta"], "ood", ci=wide),
-        }
-        table.add_row(*(cells[c] for c in cols))
+        return print_json(without_meta(rows))
     if not rows:
         console.print(f"[dim]bank {gb.location} is empty[/]")
-    else:
-        console.print(f"goal bank {gb.location}", soft_wrap=True, highlight=False)
-        console.print(table)
+        return None
+    cols = ("task", "versions", "latest", "aliases", "adapter", "prompt", "id", "ood") if wide else \
+        ("task", "latest", "aliases", "id", "ood")
+    console.print(f"goal bank {gb.location}", soft_wrap=True, highlight=False)
+    console.print(cells_table(cols, [task_cells(r, wide) for r in rows]))
     return None
-
 
 def show(
     ref: Annotated[str, typer.Argument(help="TASK, TASK:vN or TASK@ALIAS")],

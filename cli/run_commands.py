@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -47,8 +48,8 @@ def plan_from_file(path: Path, catalog: Any) -> Any:
         if not isinstance(timeout, int) or isinstance(timeout, bool) or timeout < 1:
             raise GoalbankError(f"{path}: subtask {s['task']!r}: timeout must be a positive whole number of steps, "
                                 f"not {timeout!r}", hint="e.g. timeout = 64, or leave it out (the task's max_steps)")
-        check = {k: entry.env[k] for k in ("instr", "color", "obj_type") if k in entry.env}
-        plan.subtasks.append(SubTask(entry.task, check, entry.phrases[0] if entry.phrases else entry.task, timeout))
+        plan.subtasks.append(SubTask(entry.task, entry.check(), entry.phrases[0] if entry.phrases else entry.task,
+                                     timeout))
     return plan
 
 
@@ -80,6 +81,31 @@ class FixedPlanner:
 
     def plan(self, mission: str, catalog: Any) -> Any:
         return self.fixed
+
+
+def on_pool(factory: Any, envs: int, n: int, description: str, run: Callable[[Any, Callable[..., None]], Any]) -> Any:
+    """`run(pool, advance)` on a serial pool of up to `envs` slots, under a progress bar of `n`."""
+    from goalbank.pools import SerialEnvPool
+    from goalbank.progress import bar, make_progress
+
+    with make_progress(err_console) as progress, bar(progress, description, n) as advance:
+        pool = SerialEnvPool(factory, min(envs, n))
+        try:
+            return run(pool, advance)
+        finally:
+            pool.close()
+
+
+def record_videos(factory: Any, folder: Path, name: str, run: Callable[[Any], Any]) -> list[str]:
+    """`run(recorder)` on a one-slot recording pool; its episodes saved as GIFs in `folder`."""
+    from goalbank.runtime.video import RecordingPool
+
+    recorder = RecordingPool(factory, 1)
+    try:
+        run(recorder)
+        return [str(p) for p in recorder.save(folder, name)]
+    finally:
+        recorder.close()
 
 
 def probe_video(factory: Any, seed: int) -> None:
@@ -174,10 +200,7 @@ def run_task(gb: Any, task: str, episodes: int, split: str, follow: str, envs: i
     from goalbank.envs import env_factory
     from goalbank.errors import GoalbankError
     from goalbank.evaluate import EVAL_SALT, default_ref
-    from goalbank.pools import SerialEnvPool
-    from goalbank.progress import bar, make_progress
     from goalbank.runtime.episodes import run_task_episodes
-    from goalbank.runtime.video import RecordingPool
 
     ref = default_ref(gb, task, follow)
     agent, policy, spec = build_agent(gb, ref, min(envs, episodes), follow, audit, adapter_option, trusted, EVAL_SALT)
@@ -189,22 +212,14 @@ def run_task(gb: Any, task: str, episodes: int, split: str, follow: str, envs: i
     factory = env_factory(spec, split, policy)
     if video is not None:
         probe_video(factory, seeds[0])
-    with make_progress(err_console) as progress, bar(progress, f"run {spec.name}", len(seeds)) as advance:
-        pool = SerialEnvPool(factory, min(envs, len(seeds)))
-        try:
-            records = run_task_episodes(agent, pool, seeds, spec.max_steps, on_end=lambda r: advance())
-        finally:
-            pool.close()
+    records = on_pool(factory, envs, len(seeds), f"run {spec.name}", lambda pool, advance: run_task_episodes(
+        agent, pool, seeds, spec.max_steps, on_end=lambda r: advance()))
     gifs = []
     if video is not None:
-        recorder = RecordingPool(factory, 1)
-        try:
-            video_agent, _, _ = build_agent(gb, ref, 1, follow, None, adapter_option, trusted, EVAL_SALT)
-            video_agent.set_task(ref.split("@")[0])
-            run_task_episodes(video_agent, recorder, seeds[:video_episodes], spec.max_steps)
-            gifs = [str(p) for p in recorder.save(video, spec.name)]
-        finally:
-            recorder.close()
+        video_agent, _, _ = build_agent(gb, ref, 1, follow, None, adapter_option, trusted, EVAL_SALT)
+        video_agent.set_task(ref.split("@")[0])
+        gifs = record_videos(factory, video, spec.name, lambda recorder: run_task_episodes(
+            video_agent, recorder, seeds[:video_episodes], spec.max_steps))
     values = [float(bool(r.success)) for r in records]
     versions = sorted({v for r in records for v in r.versions})
     if json_out:
@@ -222,12 +237,9 @@ def run_mission(gb: Any, mission: str | None, plan_path: Path | None, episodes: 
                 llm_command: str | None, envs: int, audit: Path | None, video: Path | None, video_episodes: int,
                 adapter_option: list[str] | None, trusted: list[Path] | None, json_out: bool) -> None:
     from goalbank.errors import GoalbankError, PlanNotRunnableError
-    from goalbank.pools import SerialEnvPool
-    from goalbank.progress import bar, make_progress
     from goalbank.registry import get_family
     from goalbank.runtime import TaskCatalog, get_planner, run_missions
     from goalbank.runtime.planners.llm import command_completion
-    from goalbank.runtime.video import RecordingPool
 
     catalog = TaskCatalog.from_bank(gb, follow)
     if plan_path is not None:
@@ -265,22 +277,14 @@ def run_mission(gb: Any, mission: str | None, plan_path: Path | None, episodes: 
     if video is not None:
         probe_video(factory, seeds[0])
     fixed = FixedPlanner(plan)
-    with make_progress(err_console) as progress, bar(progress, "missions", len(seeds)) as advance:
-        pool = SerialEnvPool(factory, min(envs, len(seeds)))
-        try:
-            outcomes = run_missions(agent, pool, seeds, fixed, catalog, on_end=lambda o: advance())
-        finally:
-            pool.close()
+    outcomes = on_pool(factory, envs, len(seeds), "missions", lambda pool, advance: run_missions(
+        agent, pool, seeds, fixed, catalog, on_end=lambda o: advance()))
     gifs = []
     if video is not None:
-        recorder = RecordingPool(factory, 1)
-        try:
-            video_agent, _, _ = build_agent(gb, ref, 1, follow, None, adapter_option, trusted, "run")
-            video_agent.set_task(plan.subtasks[0].task)
-            run_missions(video_agent, recorder, seeds[:video_episodes], fixed, catalog)
-            gifs = [str(p) for p in recorder.save(video, "mission")]
-        finally:
-            recorder.close()
+        video_agent, _, _ = build_agent(gb, ref, 1, follow, None, adapter_option, trusted, "run")
+        video_agent.set_task(plan.subtasks[0].task)
+        gifs = record_videos(factory, video, "mission", lambda recorder: run_missions(
+            video_agent, recorder, seeds[:video_episodes], fixed, catalog))
     if json_out:
         return print_json({"plan": plan.to_dict(), "videos": gifs, "outcomes": [o.to_dict() for o in outcomes],
                            "success": sum(o.success for o in outcomes) / len(outcomes), "events": agent.audit.events})

@@ -70,7 +70,7 @@ def answered(page, n: int) -> None:
     page.wait_for_function(f"document.body.dataset.done === '{n}'", timeout=20_000)
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium; .ci/run does)")
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium; make test does, as root)")
 def test_label_by_keyboard_and_click_survives_a_killed_server(run_dir: Path, tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 

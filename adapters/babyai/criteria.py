@@ -14,19 +14,9 @@ import numpy as np
 
 def positions(traj: Any, spec: Any, adapter: Any) -> list[tuple[int, int]]:
     """The agent's cell at every step, by replaying the episode (seed and actions)."""
-    from goalbank.envs import env_factory
+    from goalbank.labelling.media import replay_episode
 
-    split = traj.scenario if traj.scenario in ("train", *spec.eval) else "train"
-    env = env_factory(spec, split, adapter)()
-    try:
-        env.reset(seed=traj.seed)
-        cells = [tuple(int(c) for c in env.unwrapped.agent_pos)]
-        for t in range(traj.length):
-            env.step(adapter.env_action({k: v[t:t + 1] for k, v in traj.actions.items()}, 0))
-            cells.append(tuple(int(c) for c in env.unwrapped.agent_pos))
-        return cells
-    finally:
-        env.close()
+    return replay_episode(traj, spec, adapter, lambda env: tuple(int(c) for c in env.unwrapped.agent_pos))
 
 
 def wall_clearance(traj: Any, spec: Any, adapter: Any) -> float:

@@ -9,6 +9,7 @@ The environment is deterministic given the seed, so the replay is the episode. F
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,19 +28,28 @@ def recorded_frames(traj: Trajectory) -> np.ndarray | None:
                  and min(v.shape[1:3]) >= MIN_SIDE), None)
 
 
-def replayed_frames(traj: Trajectory, spec: Any, adapter: Any) -> list[np.ndarray]:
+def replay_episode[T](traj: Trajectory, spec: Any, adapter: Any, observe: Callable[[Any], T]) -> list[T]:
+    """`observe(env)` after the reset and after every recorded action of the episode, replayed
+    in the task's environment from its seed (deterministic given the seed: the episode itself)."""
     from goalbank.envs import env_factory
-    from goalbank.runtime.video import RecordingPool
 
     split = traj.scenario if traj.scenario in ("train", *spec.eval) else "train"
-    pool = RecordingPool(env_factory(spec, split, adapter), 1)
+    env = env_factory(spec, split, adapter)()
     try:
-        pool.reset(0, traj.seed)
+        env.reset(seed=traj.seed)
+        seen = [observe(env)]
         for t in range(traj.length):
-            pool.step([adapter.env_action({k: v[t:t + 1] for k, v in traj.actions.items()}, 0)])
-        return pool.frames[traj.seed]
+            env.step(adapter.env_action({k: v[t:t + 1] for k, v in traj.actions.items()}, 0))
+            seen.append(observe(env))
+        return seen
     finally:
-        pool.close()
+        env.close()
+
+
+def replayed_frames(traj: Trajectory, spec: Any, adapter: Any) -> list[np.ndarray]:
+    from goalbank.runtime.video import frame_of
+
+    return replay_episode(traj, spec, adapter, frame_of)
 
 
 def write_frames(traj: Trajectory, folder: Path, spec: Any, adapter: Any) -> int:

@@ -8,6 +8,8 @@ from typing import Any, Protocol
 from goalbank.bank.store import GoalBank
 from goalbank.errors import GoalbankError
 
+CHECK_KEYS = ("instr", "color", "obj_type")
+
 
 @dataclass(frozen=True)
 class SubTask:
@@ -43,6 +45,11 @@ class CatalogEntry:
     env: dict[str, Any]
     max_steps: int
     family: str
+
+    def check(self) -> dict[str, Any]:
+        """The completion check a mission environment evaluates for this task: the [env] keys
+        that name what to do with which object (BabyAI: instr, color, obj_type)."""
+        return {k: self.env[k] for k in CHECK_KEYS if k in self.env}
 
 
 @dataclass

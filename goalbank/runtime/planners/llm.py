@@ -80,6 +80,6 @@ class LLMPlanner:
             if entry is None:
                 plan.missing.append(f"{name!r} (no such task in the bank)")
                 continue
-            check = {k: entry.env[k] for k in ("instr", "color", "obj_type") if k in entry.env}
+            check = entry.check()
             plan.subtasks.append(SubTask(entry.task, check, name, entry.max_steps))
         return plan

@@ -79,6 +79,6 @@ class RulePlanner:
                 why = "no task in the bank asks for this" if read_clause(clause) else "not understood"
                 plan.missing.append(f"{clause!r} ({why})")
                 continue
-            check = {k: entry.env[k] for k in ("instr", "color", "obj_type") if k in entry.env}
+            check = entry.check()
             plan.subtasks.append(SubTask(entry.task, check, clause, entry.max_steps))
         return plan
