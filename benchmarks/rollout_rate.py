@@ -16,7 +16,8 @@ process per core but one, started by this script). Then the process pool: steps/
 to start a 2-worker pool (what a tune used to pay per evaluation).
 
 Prints each ratio next to its target (collect / raw >= 0.8 idle and under load; 2 workers / 1
-worker >= 1.7).
+worker >= 1.7), and the policy's measured share of a collect, which bounds both: see
+`policy_share`.
 
     python benchmarks/rollout_rate.py [--episodes 256] [--envs 64]
 """
@@ -132,6 +133,38 @@ def as_before() -> Iterator[None]:
         rollout.pipelines, ThreadChooser.for_rollouts, BabyAIAdapter.rollout_session = saved
 
 
+def policy_share(spec: Any, adapter: Any, goal: torch.Tensor, envs: int, episodes: int) -> float:
+    """The policy's share of a workers = 0 collect: time inside `SlotRunner.decide` over the whole
+    collect. It bounds both T1 targets: in one process collect/raw cannot pass about 1 - share,
+    and a synchronous pool (the main process acts while the workers wait, then the reverse)
+    scales from 1 to 2 workers by at most 1 / (share + (1 - share) / 2) (Amdahl)."""
+    from goalbank.rollout import SlotRunner
+
+    spent = [0.0]
+    decide = SlotRunner.decide
+
+    def timed(self: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return decide(self)
+        finally:
+            spent[0] += time.perf_counter() - t0
+
+    SlotRunner.decide = timed  # type: ignore[method-assign]
+    try:
+        pool = make_pool(env_factory(spec, "train", adapter), envs)
+        try:
+            t0 = time.perf_counter()
+            collect(adapter, pool, goal, list(range(episodes)), max_steps=spec.max_steps, scenario="train",
+                    goal_ref="bench", salt="bench", record=False)
+            total = time.perf_counter() - t0
+        finally:
+            pool.close()
+    finally:
+        SlotRunner.decide = decide  # type: ignore[method-assign]
+    return spent[0] / total
+
+
 def measure(spec: Any, adapter: Any, goal: torch.Tensor, args: argparse.Namespace) -> dict[str, float]:
     """Steps/s: raw (random actions), collect now, its replay, collect as before."""
     collect_rate(spec, adapter, goal, args.envs, args.envs)  # warm-up
@@ -161,6 +194,10 @@ def main() -> None:
     print(f"{cores} usable cores, torch {torch.get_num_threads()} thread(s) before collection")
 
     report("idle  ", measure(spec, adapter, goal, args))
+    share = policy_share(spec, adapter, goal, args.envs, args.episodes)
+    print(f"policy share of a workers = 0 collect: {share:.2f} (time in SlotRunner.decide); so collect/raw <= "
+          f"~{1 - share:.2f} in one process, and 2 workers / 1 <= {1 / (share + (1 - share) / 2):.2f} with a "
+          f"synchronous pool (Amdahl); 1.7x needs a share <= {2 / 1.7 - 1:.3f}")
 
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
