@@ -29,6 +29,7 @@ from goalbank.progress import bar
 from goalbank.protocol import PolicyAdapter, Trajectory
 from goalbank.records import RolloutSet
 from goalbank.streaming import StreamedLogProbs
+from goalbank.threads import deterministic_kernels
 from goalbank.trainables import GoalTrainable, Trainable
 
 #: Why an optimisation ended (also printed by `goalbank tune`; see docs/tasks.md).
@@ -174,7 +175,7 @@ def optimize(
     spaced = checkpoint_epochs(cfg) if cfg.checkpoint_select == "validation" else {0}
     snapshot_at = {first_epoch + e for e in spaced}
     last_epoch, stop = first_epoch + cfg.epochs, "max_epochs"
-    with bar(progress, f"tune {label} ({loss_cfg.name})", cfg.epochs) as advance:
+    with bar(progress, f"tune {label} ({loss_cfg.name})", cfg.epochs) as advance, deterministic_kernels():
         for epoch in range(first_epoch, last_epoch + 1):
             opt.zero_grad(set_to_none=True)
             cur = trainable.logps(logps.lp)

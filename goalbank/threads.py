@@ -89,4 +89,23 @@ def restored_threads() -> Iterator[None]:
             torch.set_num_threads(before)
 
 
-__all__ = ["ThreadChooser", "restored_threads", "usable_cores"]
+@contextmanager
+def deterministic_kernels() -> Iterator[None]:
+    """Run-to-run identical gradients inside the block.
+
+    With two or more intra-op threads, the CPU backward of indexing with repeated rows (how a
+    tuning epoch spreads each distinct frame's features back over its steps) accumulates with
+    atomic adds in whatever order the threads arrive. Two tunes on the same labels drifted by
+    1e-4 in held-out loss after 35 epochs, and a three-round people-ranked run diverged from
+    there. `warn_only`: a kernel without a deterministic version (some CUDA ones) warns
+    rather than failing the tune."""
+    before = torch.are_deterministic_algorithms_enabled()
+    before_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(before, warn_only=before_warn)
+
+
+__all__ = ["ThreadChooser", "deterministic_kernels", "restored_threads", "usable_cores"]

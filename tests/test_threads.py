@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from goalbank.threads import ThreadChooser, restored_threads
+from goalbank.threads import ThreadChooser, deterministic_kernels, restored_threads
 
 
 def test_with_worker_processes_only_one_thread_is_tried() -> None:
@@ -37,3 +37,52 @@ def test_collection_restores_the_thread_count() -> None:
     with restored_threads():
         torch.set_num_threads(1)
     assert torch.get_num_threads() == before
+
+
+def _index_backward() -> torch.Tensor:
+    """The gradient of indexing with repeated rows: how a tuning epoch spreads each distinct
+    frame's features back over the steps that saw it."""
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(3000, 128, generator=gen, requires_grad=True)
+    rows = torch.randint(0, 3000, (20000,), generator=gen)
+    w = torch.randn(20000, 128, generator=gen)
+    (x[rows] * w).sum().backward()
+    return x.grad
+
+
+def test_deterministic_kernels_give_identical_gradients_and_restore_the_flag() -> None:
+    with restored_threads():
+        torch.set_num_threads(2)  # with one thread the atomics never race
+        before = torch.are_deterministic_algorithms_enabled()
+        with deterministic_kernels():
+            grads = [_index_backward() for _ in range(6)]
+        assert all(torch.equal(grads[0], g) for g in grads[1:])
+        assert torch.are_deterministic_algorithms_enabled() == before
+
+
+def test_tuning_epochs_run_with_deterministic_kernels(monkeypatch) -> None:
+    """Issue 18's three-round run diverged between runs from a 1e-4 drift in one tune's loss."""
+    from goalbank.adapters.toy.adapter import ToyAdapter
+    from goalbank.adapters.toy.env import env_factory
+
+    import goalbank.optimize as optimize
+    from goalbank.config import TuneConfig
+    from goalbank.pairs import select_success
+    from goalbank.pools import SerialEnvPool
+    from goalbank.rollout import collect
+
+    seen: list[bool] = []
+    loss = optimize.preference_loss
+
+    def spy(*args, **kwargs):
+        seen.append(torch.are_deterministic_algorithms_enabled())
+        return loss(*args, **kwargs)
+
+    monkeypatch.setattr(optimize, "preference_loss", spy)
+    adapter, prompt = ToyAdapter(), torch.tensor([0.45, 0.2, 0, 0, 0, 0, 0, 0])
+    trajs, _ = collect(adapter, SerialEnvPool(env_factory(None, {"length": 11, "slip": 0.25}), 8), prompt,
+                       list(range(60)), max_steps=20, scenario="train", goal_ref="prompt", salt="t")
+    pairs = select_success([t.success for t in trajs], 20, seed=0)
+    optimize.optimize_goal(adapter, trajs, pairs, prompt, TuneConfig.resolve(adapter, overrides={"epochs": 3}))
+    assert seen and all(seen)
+    assert not torch.are_deterministic_algorithms_enabled()
