@@ -8,6 +8,7 @@ episodes that reach the yellow ball and, between those, keep clear of the walls
 benchmarks/results/people_ranked.json.
 
     python benchmarks/people_ranked.py [--rollouts 40] [--labels 120] [--episodes 40] [--seed 0] [--rounds 1]
+                                       [--pairs balanced|uncertain] [--labelled-pairs answers|ranked]
 
 With --rounds K, each round after the first rolls out from the previous round's tuned goal
 (`goalbank tune --from`), as PGT iterates; the blind comparison is the last round's goal
@@ -109,6 +110,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1, help="labelling rounds, each from the last tuned goal")
     ap.add_argument("--labelled-pairs", default=None, choices=("answers", "ranked"),
                     help="which pairs each round tunes on (default: the task's)")
+    ap.add_argument("--pairs", default=None, choices=("uncertain", "balanced"),
+                    help="the tuning rounds' pair rule on the page (default: the page's, uncertain)")
     ap.add_argument("--out", type=Path, default=RESULTS / "people_ranked.json")
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
@@ -131,7 +134,7 @@ def main() -> None:
             run = max(set(Path(f"{tmp}/bank/runs/{TASK}").glob("labelled-*")) - seen, key=lambda p: p.stat().st_mtime)
             seen.add(run)
             scores = scores_of({"round": run / "rollouts"}, None)
-            server, url = serve(env, str(run))
+            server, url = serve(env, str(run), *(["--pairs", args.pairs] if args.pairs else []))
             answered += label_pairs(browser.new_page(), url, lambda i, sc=scores: sc[i]["judged"], args.labels)
             stop(server)
             how = ["--labelled-pairs", args.labelled_pairs] if args.labelled_pairs else []

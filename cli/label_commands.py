@@ -71,6 +71,9 @@ def label(
     episodes: Annotated[int, typer.Option(help="Seeds per version in a --compare session.")] = 40,
     split: Annotated[str, typer.Option(help="The held-out split a --compare session plays.")] = "id",
     rater: Annotated[str, typer.Option(help="Your name, recorded with every answer.")] = "",
+    pairs: Annotated[str, typer.Option(
+        help="A tuning round's pair rule: uncertain (the pair the ratings are least sure of) | balanced "
+             "(each rollout judged about equally often, against a random opponent).")] = "uncertain",
     host: Annotated[str, typer.Option(help="Address to bind (keep 127.0.0.1 unless you mean it).")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="Port to serve on.")] = 8765,
     runs_root: Annotated[Path | None, typer.Option(help="Where run folders go (default: BANK/runs).",
@@ -86,10 +89,14 @@ def label(
 
     import uvicorn
 
+    from goalbank.errors import GoalbankError
     from goalbank.labelling.app import create_app
+    from goalbank.labelling.choice import PAIR_RULES
     from goalbank.labelling.session import session_for_run
     from goalbank.progress import bar, make_progress
 
+    if pairs not in PAIR_RULES:
+        raise GoalbankError(f"unknown pair rule {pairs!r}", hint=f"use --pairs {' or --pairs '.join(PAIR_RULES)}")
     folder = None
     if compare:
         folder, session = prepare_compare(target, compare, episodes, split, bank, runs_root)
@@ -97,6 +104,7 @@ def label(
         run = find_run(target, bank, runs_root)
         with make_progress(err_console) as progress, bar(progress, "frames", 0) as advance:
             session = session_for_run(run, advance)
+        session.pair_rule = pairs
     if host not in ("127.0.0.1", "localhost", "::1"):
         err_console.print(f"[yellow]binding {host}: anyone who can reach it and has the token can label[/]")
     shown = f"[{host}]" if ":" in host else host  # an IPv6 address in a URL takes brackets

@@ -61,6 +61,31 @@ def test_ratings_follow_the_judgements_and_choice_prefers_uncertain_pairs(tmp_pa
     assert sides == {"A", "B"}  # blind: either version may be on the left
 
 
+def test_balanced_rule_judges_every_rollout_about_equally_and_never_repeats_a_pair(tmp_path: Path) -> None:
+    store = LabelStore(tmp_path / "l.jsonl")
+    items = [f"train-{i}" for i in range(8)]
+    shown = []
+    for _ in range(28):  # every pair of 8 rollouts, once
+        pair = next_pair(items, store.labels(), "bo", rule="balanced")
+        assert pair is not None
+        shown.append(frozenset(pair))
+        store.add("bo", *pair, "left", "tune")
+        counts = [sum(i in p for p in shown) for i in items]
+        assert max(counts) - min(counts) <= 2  # no rollout falls behind while others are judged
+    assert len(set(shown)) == 28
+    assert next_pair(items, store.labels(), "bo", rule="balanced") is None
+    # a second rater starts afresh, in an order of its own
+    assert next_pair(items, store.labels(), "al", rule="balanced") is not None
+
+
+def test_label_refuses_an_unknown_pair_rule(tmp_path: Path) -> None:
+    from .conftest import run_cli
+
+    r = run_cli("label", str(tmp_path), "--pairs", "closest", bank=tmp_path / "bank")
+    assert r.returncode != 0 and "unknown pair rule 'closest'" in r.stderr and "--pairs uncertain" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "bank").exists()
+
+
 @pytest.fixture(scope="module")
 def labelled_run(tmp_path_factory) -> Path:
     """A people-ranked BabyAI task's first round: rollouts waiting for labels."""

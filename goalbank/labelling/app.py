@@ -47,11 +47,12 @@ class LabelSession:
     mode: str = "tune"  # "tune": any two rollouts; "compare": the fixed pairs, sides hidden
     pairs: list[tuple[str, str]] = field(default_factory=list)
     token: str = field(default_factory=lambda: secrets.token_urlsafe(24))
+    pair_rule: str = "uncertain"  # a tuning round's rule (goalbank.labelling.choice.PAIR_RULES)
 
     def next_for(self, rater: str, labels: list[Label]) -> tuple[str, str] | None:
         if self.mode == "compare":
             return next_comparison(self.pairs, labels, rater)
-        return next_pair(sorted(self.items), labels, rater)
+        return next_pair(sorted(self.items), labels, rater, self.pair_rule)
 
     def allowed(self, left: str, right: str) -> bool:
         if left not in self.items or right not in self.items or left == right:

@@ -1,16 +1,26 @@
-"""Which pair to show next: the one whose outcome the current ratings are least sure of.
+"""Which pair to show next, by one of two rules (`PAIR_RULES`).
 
-Among the pairs this rater has not judged, the next pair maximises openskill's predicted draw
-probability between the two items' current ratings (unrated items start equal, so the first
-pairs are drawn uniformly, from a generator seeded by the rater's name and the label count,
-which makes the order reproducible). In a blind comparison of two goal versions the pairs are
-fixed (the same seed under each version) and only their order and sides are drawn.
+* `uncertain` (the default for a tuning round): among up to 400 pairs this rater has not judged,
+  the one with the highest predicted draw probability under openskill's model (the pair the
+  ratings are least sure of). It pins ratings down fastest, but it shows close pairs by design:
+  in three scripted rounds of `clear_of_walls` most were two failures that wall clearance
+  decided, and the tuned goal traded success for clearance (docs/labelling.md).
+* `balanced`: the rollout this rater has judged least often, against an opponent drawn
+  uniformly from the least-judged ones it has not met. Every rollout is judged about
+  equally often and pairs are an unbiased sample of the ranking, so a tuning round sees
+  success-against-failure pairs as often as the rollouts mix them. In the same three rounds
+  it kept success and lost clearance (docs/labelling.md).
+
+Both draw from a generator seeded by the rater's name and the label count, so the order is
+reproducible. In a blind comparison of two goal versions the pairs are fixed (the same seed
+under each version) and only their order and sides are drawn.
 """
 
 from __future__ import annotations
 
 import hashlib
 import random
+from collections import Counter
 from collections.abc import Sequence
 
 from goalbank.labelling.ratings import Rating, draw_probability, rate
@@ -18,14 +28,40 @@ from goalbank.labelling.store import Label
 
 PRIOR = Rating(25.0, 25.0 / 3, 0)
 CANDIDATES = 400  # pairs scored per choice: enough to find an uncertain one, cheap per request
+PAIR_RULES = ("uncertain", "balanced")
 
 
 def rng_for(rater: str, n: int) -> random.Random:
     return random.Random(int.from_bytes(hashlib.sha256(f"{rater}:{n}".encode()).digest()[:8], "little"))
 
 
-def next_pair(items: Sequence[str], labels: Sequence[Label], rater: str) -> tuple[str, str] | None:
-    """The most informative unjudged pair of `items` for `rater`, sides drawn at random."""
+def next_pair(items: Sequence[str], labels: Sequence[Label], rater: str,
+              rule: str = "uncertain") -> tuple[str, str] | None:
+    """The next unjudged pair of `items` for `rater` by `rule`, sides drawn at random."""
+    if rule == "balanced":
+        return next_balanced_pair(items, labels, rater)
+    return next_uncertain_pair(items, labels, rater)
+
+
+def next_balanced_pair(items: Sequence[str], labels: Sequence[Label], rater: str) -> tuple[str, str] | None:
+    """The least-judged rollout against one drawn uniformly from the least-judged it has not met
+    (never from the ratings, so the pairs do not lean towards close ones)."""
+    mine = [lab for lab in labels if lab.rater == rater]
+    seen = {frozenset((lab.left, lab.right)) for lab in mine}
+    judged = Counter(i for lab in mine for i in (lab.left, lab.right))
+    rng = rng_for(rater, len(labels))
+    tie_break = {i: rng.random() for i in items}
+    for a in sorted(items, key=lambda i: (judged[i], tie_break[i])):
+        opponents = [b for b in items if b != a and frozenset((a, b)) not in seen]
+        if opponents:
+            fewest = min(judged[b] for b in opponents)
+            b = rng.choice([o for o in opponents if judged[o] == fewest])
+            return (a, b) if rng.random() < 0.5 else (b, a)
+    return None
+
+
+def next_uncertain_pair(items: Sequence[str], labels: Sequence[Label], rater: str) -> tuple[str, str] | None:
+    """The unjudged pair whose outcome the current ratings are least sure of."""
     if len(items) < 2:
         return None
     seen = {frozenset((lab.left, lab.right)) for lab in labels if lab.rater == rater}
