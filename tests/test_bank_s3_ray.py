@@ -25,8 +25,10 @@ def test_tuning_jobs_on_two_ray_nodes_write_to_one_s3_bank(s3_env, tmp_path: Pat
         pytest.skip("the ray extra is not installed")
     url = f"s3://{s3_env.new_bucket()}/team"
     port = free_port()
+    # RAY_AUTH_MODE: on some machines Ray 2.61 turns token authentication on and `ray start`
+    # refuses without a token; this throwaway two-node cluster on one machine runs without one
     env = {**os.environ, **s3_env.env(), "RAY_USAGE_STATS_ENABLED": "0", "GOALBANK_RUNS": str(tmp_path / "runs"),
-           "PYTHONPATH": str(ROOT)}
+           "PYTHONPATH": str(ROOT), "RAY_AUTH_MODE": "disabled"}
     common = ["--num-cpus=1", "--disable-usage-stats"]
     try:
         subprocess.run([ray, "start", "--head", f"--port={port}", "--include-dashboard=false", *common],
