@@ -31,6 +31,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from goalbank.labelling.choice import PAIR_RULES
+
 RESULTS = Path(__file__).resolve().parent / "results"
 TASK = "clear_of_walls"
 
@@ -110,7 +112,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1, help="labelling rounds, each from the last tuned goal")
     ap.add_argument("--labelled-pairs", default=None, choices=("answers", "ranked"),
                     help="which pairs each round tunes on (default: the task's)")
-    ap.add_argument("--pairs", default=None, choices=("uncertain", "balanced"),
+    ap.add_argument("--pairs", default=None, choices=tuple(PAIR_RULES),
                     help="the tuning rounds' pair rule on the page (default: the page's, uncertain)")
     ap.add_argument("--out", type=Path, default=RESULTS / "people_ranked.json")
     args = ap.parse_args()

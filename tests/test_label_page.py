@@ -127,7 +127,6 @@ def test_label_by_keyboard_and_click_survives_a_killed_server(run_dir: Path, tmp
     assert kinds == ["label", "label", "label", "undo", "label"]
 
 
-
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (make test installs it)")
 def test_five_balanced_rounds_improve_the_hidden_criterion(tmp_path: Path) -> None:

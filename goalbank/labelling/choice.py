@@ -28,19 +28,10 @@ from goalbank.labelling.store import Label
 
 PRIOR = Rating(25.0, 25.0 / 3, 0)
 CANDIDATES = 400  # pairs scored per choice: enough to find an uncertain one, cheap per request
-PAIR_RULES = ("uncertain", "balanced")
 
 
 def rng_for(rater: str, n: int) -> random.Random:
     return random.Random(int.from_bytes(hashlib.sha256(f"{rater}:{n}".encode()).digest()[:8], "little"))
-
-
-def next_pair(items: Sequence[str], labels: Sequence[Label], rater: str,
-              rule: str = "uncertain") -> tuple[str, str] | None:
-    """The next unjudged pair of `items` for `rater` by `rule`, sides drawn at random."""
-    if rule == "balanced":
-        return next_balanced_pair(items, labels, rater)
-    return next_uncertain_pair(items, labels, rater)
 
 
 def next_balanced_pair(items: Sequence[str], labels: Sequence[Label], rater: str) -> tuple[str, str] | None:
@@ -82,6 +73,16 @@ def next_uncertain_pair(items: Sequence[str], labels: Sequence[Label], rater: st
         if best is None or score > best[0]:
             best = (score, (a, b) if rng.random() < 0.5 else (b, a))
     return best[1] if best else None
+
+
+#: each rule's chooser, the default first (`goalbank label --pairs`)
+PAIR_RULES = {"uncertain": next_uncertain_pair, "balanced": next_balanced_pair}
+
+
+def next_pair(items: Sequence[str], labels: Sequence[Label], rater: str,
+              rule: str = "uncertain") -> tuple[str, str] | None:
+    """The next unjudged pair of `items` for `rater` by `rule`, sides drawn at random."""
+    return PAIR_RULES[rule](items, labels, rater)
 
 
 def next_comparison(pairs: Sequence[tuple[str, str]], labels: Sequence[Label], rater: str) -> tuple[str, str] | None:
