@@ -129,16 +129,18 @@ def human_table(verdicts: list[Any]) -> Table:
     """People-ranked tasks: the deployed version's rating and its verdict against each version
     it was compared with (docs/labelling.md states the rule)."""
     table = Table(title="people-ranked tasks (blind comparisons, openskill mu ± sigma)")
-    for col in ("task", "deployed", "rating", "against", "verdict"):
+    for col in ("task", "deployed", "rating", "against", "won/lost (p)", "verdict"):
         table.add_column(col, no_wrap=col != "task", overflow="fold")
     for v in verdicts:
         mine = f"{v.rating['mu']:.1f} ± {v.rating['sigma']:.1f}" if v.rating else "not rated yet"
         if not v.against:
             hint = f"goalbank label {v.task} --compare ..." if not v.rating else "-"
-            table.add_row(v.task, v.ref.split(":")[1], mine, "-", hint)
+            table.add_row(v.task, v.ref.split(":")[1], mine, "-", "-", hint)
         for other, r in v.against.items():
+            d = r.get("decisive")
+            wins = f"{d['won']}/{d['lost']} ({d['sign_test_p']:.2g})" if d else "-"
             table.add_row(v.task, v.ref.split(":")[1], mine, f"{other.split(':')[1]} {r['mu']:.1f} ± {r['sigma']:.1f}",
-                          r["verdict"])
+                          wins, r["verdict"])
     return table
 
 

@@ -31,7 +31,7 @@ def ratings_table(result: dict) -> Table:
     from goalbank.bank.ratings import verdict
 
     table = Table(title=f"people's ratings ({result['labels']} answers, {len(result['raters'])} rater(s); "
-                        "openskill Thurstone-Mosteller)")
+                        "openskill Thurstone-Mosteller, tau 0)")
     for col in ("version", "mu", "sigma", "ordinal", "comparisons"):
         table.add_column(col, no_wrap=True)
     for v, r in sorted(result["ratings"].items()):
@@ -39,7 +39,15 @@ def ratings_table(result: dict) -> Table:
     if len(result["ratings"]) == 2:
         (va, a), (vb, b) = sorted(result["ratings"].items(), reverse=True)
         table.caption = f"v{va} vs v{vb}: {verdict(a, b)} (mu difference against twice the combined sigma)"
+        if "decisive" in result:
+            table.caption += "\n" + decisive_line(result["decisive"])
     return table
+
+
+def decisive_line(decisive: dict) -> str:
+    """The sign test beside the ratings: who won the comparisons that had a winner."""
+    wins = " vs ".join(f"{v} {n}" for v, n in sorted(decisive["wins"].items(), key=lambda kv: -kv[1]))
+    return f"decisive wins {wins}, {decisive['draws']} equal; sign test p = {decisive['sign_test_p']:.3g}"
 
 
 def prepare_compare(task: str, refs: list[str], episodes: int, split: str, bank_path: str | Path | None,

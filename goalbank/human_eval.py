@@ -33,6 +33,16 @@ class HumanVerdict:
                 "check_error": self.check_error, "failed": self.failed}
 
 
+def head_to_head(session: dict[str, Any], mine: str, other: str) -> dict[str, Any] | None:
+    """The session's decisive wins (mine, theirs) and sign test p; None for sessions stored
+    before goalbank recorded them."""
+    d = session.get("decisive")
+    if not d:
+        return None
+    return {"won": d["wins"].get(mine, 0), "lost": d["wins"].get(other, 0), "draws": d["draws"],
+            "sign_test_p": d["sign_test_p"]}
+
+
 def is_people_ranked(bank: Any, task: str, alias: str | None) -> bool:
     try:
         return recorded_spec(bank.info(default_ref(bank, task, alias)).meta).ranking == "human"
@@ -65,6 +75,7 @@ def human_verdicts(bank: Any, tasks: list[str], alias: str | None,
             session = next(s for s in sessions(bank, t) if s["session"] == mine["session"])
             for other, theirs in session["ratings"].items():
                 if other != f"v{version}":
-                    v.against[f"{t}:{other}"] = {**theirs, "verdict": verdict(mine, theirs)}
+                    v.against[f"{t}:{other}"] = {**theirs, "verdict": verdict(mine, theirs),
+                                                 "decisive": head_to_head(session, f"v{version}", other)}
         out.append(v)
     return out

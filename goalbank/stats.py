@@ -341,6 +341,11 @@ def bootstrap_ci(
 # ---------------------------------------------------------------- tests
 
 
+def sign_test(wins: int, losses: int) -> float:
+    """Exact two-sided sign test: p of a split at least this uneven if each is a fair coin."""
+    return _mcnemar_exact(wins, losses)
+
+
 def _mcnemar_exact(n10: int, n01: int) -> float:
     nd = n10 + n01
     if nd == 0:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import pytest
 
 from goalbank.errors import GoalbankError
 from goalbank.labelling.choice import next_comparison, next_pair
-from goalbank.labelling.ratings import rate
+from goalbank.labelling.ratings import VERSION_TAU, decisive_counts, rate
 from goalbank.labelling.store import LabelStore
 from goalbank.pairs import load_labelled_pairs
 
@@ -59,6 +60,24 @@ def test_ratings_follow_the_judgements_and_choice_prefers_uncertain_pairs(tmp_pa
     assert seen == {frozenset(p) for p in fixed}
     sides = {next_comparison(fixed, [], f"r{i}")[0][0] for i in range(20)}
     assert sides == {"A", "B"}  # blind: either version may be on the left
+
+
+def test_version_ratings_grow_surer_with_comparisons_and_the_sign_test_counts_decisive_ones(tmp_path: Path) -> None:
+    """Frozen versions are rated without openskill's dynamics term: sigma keeps falling with more
+    comparisons, where the labelling default settles near 1.2; draws and skips are no wins."""
+    store = LabelStore(tmp_path / "l.jsonl")
+    answers = ["left", "left", "right", "equal", "skip"]
+    for i in range(400):
+        store.add(f"r{i}", f"a{i}", f"b{i}", answers[i % 5], "compare")
+    key = {**{f"a{i}": "v2" for i in range(400)}, **{f"b{i}": "v1" for i in range(400)}}
+    frozen, drifting = rate(store.labels(), key, tau=VERSION_TAU), rate(store.labels(), key)
+    assert frozen["v2"].games == 320 and frozen["v2"].mu > frozen["v1"].mu
+    assert frozen["v2"].sigma < 0.95 < 1.1 < drifting["v2"].sigma
+    counts = decisive_counts(store.labels(), key)
+    assert counts.wins == {"v2": 160, "v1": 80} and counts.draws == 80
+    expected = 2 * sum(math.comb(240, i) for i in range(81)) / 2**240
+    assert counts.p_value() == pytest.approx(expected, rel=1e-9)
+    assert decisive_counts([], key).p_value() == 1.0
 
 
 def test_balanced_rule_judges_every_rollout_about_equally_and_never_repeats_a_pair(tmp_path: Path) -> None:
@@ -220,15 +239,18 @@ def test_a_blind_comparison_rates_versions_in_the_bank_and_eval_reports_it(tmp_p
                   headers=h).status_code == 400
     result = store_ratings(bank, folder)
     assert result["labels"] == 6 and result["ratings"][2]["mu"] > result["ratings"][1]["mu"]
+    assert result["decisive"] == {"wins": {"v1": 0, "v2": 6}, "draws": 0, "sign_test_p": 2 / 2**6}
     assert store_ratings(bank, folder)["session"] == result["session"]  # stored once
     rated = human_ratings(bank, TASK)
     assert set(rated) == {1, 2} and rated[2]["against"] == ["v1"]
     r = run_cli("eval", TASK, "--json", bank=bank.root)
     (people,) = json.loads(r.stdout)["people_ranked"]
     assert people["ref"] == f"{TASK}:v2" and people["against"][f"{TASK}:v1"]["verdict"] in ("better", "no clear difference")
+    assert people["against"][f"{TASK}:v1"]["decisive"] == {"won": 6, "lost": 0, "draws": 0, "sign_test_p": 2 / 2**6}
     assert r.returncode == 0
     table = run_cli("eval", TASK, bank=bank.root)  # the table, as a person reads it
     assert table.returncode == 0 and "people-ranked" in table.stdout and "Traceback" not in table.stderr
+    assert "6/0 (0.031)" in table.stdout
     shown = run_cli("show", f"{TASK}:v2", "--json", bank=bank.root)
     assert json.loads(shown.stdout)["human"]["mu"] == pytest.approx(rated[2]["mu"])
     assert "(people)" in run_cli("list", TASK, bank=bank.root).stdout

@@ -209,6 +209,13 @@ def test_mcnemar_exact_p_values() -> None:
     assert 0.0 < big < 1.0
 
 
+def test_sign_test_is_the_exact_binomial_on_decisive_comparisons() -> None:
+    from goalbank.stats import sign_test
+
+    assert sign_test(8, 2) == pytest.approx(112 / 1024, rel=1e-12) == sign_test(2, 8)
+    assert sign_test(0, 0) == 1.0 and sign_test(5, 5) == 1.0
+
+
 def test_paired_t_test_p_value() -> None:
     # differences 1, 3, 1, 4: t = 2.25 / (sqrt(2.25) / 2) = 3.0 with 3 df
     p = paired_test([5.0, 7.0, 6.0, 9.0], [4.0, 4.0, 5.0, 5.0])

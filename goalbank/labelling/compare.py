@@ -95,16 +95,18 @@ def compare_session(folder: Path, body: dict[str, Any]) -> LabelSession:
 
 def ratings_of(folder: Path) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
     """Per version number, its rating from this folder's labels; and the session's details."""
-    from goalbank.labelling.ratings import rate
+    from goalbank.labelling.ratings import VERSION_TAU, decisive_counts, rate
 
     body = json.loads((folder / "compare.json").read_text())
     labels = LabelStore(folder / "labels.jsonl").labels()
-    key = {item: v["ref"] for item, v in body["items"].items()}
-    ratings = rate(labels, key)
-    out = {int(ref.rsplit(":v", 1)[1]): r.to_dict() for ref, r in ratings.items()}
+    key = {item: f"v{v['ref'].rsplit(':v', 1)[1]}" for item, v in body["items"].items()}
+    ratings = rate(labels, key, tau=VERSION_TAU)
+    out = {int(v[1:]): r.to_dict() for v, r in ratings.items()}
     details = {"labels": len(labels), "raters": sorted({lab.rater for lab in labels}), "split": body["split"],
                "seeds": len({v["seed"] for v in body["items"].values()}), "versions": body["versions"],
-               "protocol": "blind: one comparison per seed per rater, sides at random; openskill Thurstone-Mosteller"}
+               "decisive": decisive_counts(labels, key).to_dict(),
+               "protocol": "blind: one comparison per seed per rater, sides at random; openskill Thurstone-Mosteller, "
+                           "tau = 0; sign test on decisive comparisons"}
     return out, details
 
 

@@ -4,16 +4,28 @@ openskill (maintained, MIT) implements Thurstone-Mosteller with full pairing, th
 model TrueSkill uses, with a permissive licence and releases this year; the `trueskill`
 package's last release is from 2018. A rating is (mu, sigma); `ordinal` = mu - 3 sigma is the
 conservative skill the paper's tables report. Equal answers are draws, skips are ignored.
+
+The dynamics term tau is openskill's default (25/300) while labelling: it keeps every rollout a
+little uncertain, so the `uncertain` pair rule keeps exploring. Comparing goal versions uses
+tau = 0 (`VERSION_TAU`): a stored version is frozen, its skill cannot drift, and with tau > 0
+sigma settles near 1.2 however many comparisons are made, so the verdict rule could never mean
+"more comparisons, more certainty".
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from openskill.models import ThurstoneMostellerFull
 
 from goalbank.labelling.store import Label
+from goalbank.stats import sign_test
+
+#: openskill's default dynamics term (mu0 / 300): used while labelling rollouts
+LABELLING_TAU = 25.0 / 300.0
+#: no dynamics for frozen goal versions (see the module docstring)
+VERSION_TAU = 0.0
 
 
 @dataclass(frozen=True)
@@ -30,14 +42,14 @@ class Rating:
         return {"mu": self.mu, "sigma": self.sigma, "ordinal": self.ordinal, "games": self.games}
 
 
-def model() -> ThurstoneMostellerFull:
-    return ThurstoneMostellerFull()
+def model(tau: float = LABELLING_TAU) -> ThurstoneMostellerFull:
+    return ThurstoneMostellerFull(tau=tau)
 
 
-def rate(labels: Iterable[Label], key: dict[str, str] | None = None) -> dict[str, Rating]:
+def rate(labels: Iterable[Label], key: dict[str, str] | None = None, tau: float = LABELLING_TAU) -> dict[str, Rating]:
     """Ratings per item, or per group of items with `key` (item id -> group, e.g. its goal
     version in a blind comparison), from the labels in the order they were given."""
-    m = model()
+    m = model(tau)
     state: dict[str, object] = {}
     games: dict[str, int] = {}
     for lab in labels:
@@ -53,6 +65,41 @@ def rate(labels: Iterable[Label], key: dict[str, str] | None = None) -> dict[str
         [[ra], [rb]] = m.rate([[state[a]], [state[b]]], ranks=ranks)  # type: ignore[list-item]
         state[a], state[b] = ra, rb
     return {n: Rating(r.mu, r.sigma, games[n]) for n, r in state.items()}  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True)
+class DecisiveCounts:
+    """Who won the comparisons that had a winner, for a sign test beside the ratings."""
+
+    wins: dict[str, int] = field(default_factory=dict)
+    draws: int = 0
+
+    def p_value(self) -> float:
+        """Exact two-sided sign test on the decisive comparisons of two groups (draws left out)."""
+        counts = sorted(self.wins.values())
+        if len(counts) != 2:
+            return 1.0
+        return sign_test(counts[1], counts[0])
+
+    def to_dict(self) -> dict[str, object]:
+        return {"wins": dict(sorted(self.wins.items())), "draws": self.draws, "sign_test_p": self.p_value()}
+
+
+def decisive_counts(labels: Iterable[Label], key: dict[str, str]) -> DecisiveCounts:
+    """Wins per group (e.g. goal version) and draws; skips and same-group pairs are ignored."""
+    wins: dict[str, int] = {}
+    draws = 0
+    for lab in labels:
+        a, b = key[lab.left], key[lab.right]
+        if lab.answer == "skip" or a == b:
+            continue
+        wins.setdefault(a, 0)
+        wins.setdefault(b, 0)
+        if lab.answer == "equal":
+            draws += 1
+        else:
+            wins[a if lab.answer == "left" else b] += 1
+    return DecisiveCounts(wins, draws)
 
 
 def draw_probability(a: Rating, b: Rating) -> float:
