@@ -167,3 +167,62 @@ def test_a_report_never_mixes_in_results_of_another_budget(tmp_path: Path) -> No
     assert stored["protocol"] == CellStore(tmp_path, {"config": quick_config().to_dict(), "schema": CELL_SCHEMA}).protocol
     assert done["results"] == {"gain_table": {"rows": [], "verdicts": []}}
     assert "dpo_vs_bc" not in stored["experiments"]  # the other budget's result was dropped, not kept
+
+
+WORKER = """
+import json, sys, time
+from pathlib import Path
+from goalbank.reproduce.config import quick_config
+from goalbank.reproduce.experiment import Experiment
+from goalbank.reproduce.report import reproduce
+
+def experiment(name, shared):
+    def run(runner, cells):
+        keys = [(name, i) for i in range(4)] + [shared]  # `shared` is also another experiment's cell
+        return {"values": [cells.get(k, lambda k=k: (time.sleep(0.5), {"v": list(k)})[1])["v"] for k in keys],
+                "verdicts": []}
+    return Experiment(name, name, "claim", run=run, render=lambda r: ["row"])
+
+exps = [experiment("fake_a", ("fake_c", 0)), experiment("fake_b", ("fake_a", 0)), experiment("fake_c", ("fake_b", 0))]
+done = reproduce(Path(sys.argv[1]), quick_config(), exps, "test", log=lambda m: None, poll_s=0.2)
+print(json.dumps(done["computed"]))
+"""
+
+
+def test_two_workers_sharing_a_folder_compute_each_cell_once_and_both_finish(tmp_path: Path) -> None:
+    """Two real processes on one report folder: cells are claimed (flock), an experiment that
+    meets the other worker's cell waits its turn, and results.json ends with every experiment."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    workers = [subprocess.Popen([sys.executable, "-c", WORKER, str(tmp_path)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    outs = [w.communicate(timeout=300) for w in workers]
+    assert all(w.returncode == 0 for w in workers), [err[-2000:] for _, err in outs]
+    computed = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    every = sorted(f"{n}-{i}" for n in ("fake_a", "fake_b", "fake_c") for i in range(4))
+    assert sorted(computed[0] + computed[1]) == every  # each cell once, by one of them
+    assert computed[0] and computed[1]  # and both did some of the work
+    results = json.loads((tmp_path / "results.json").read_text())["experiments"]
+    assert set(results) == {"fake_a", "fake_b", "fake_c"}
+    assert results["fake_b"]["values"][-1] == ["fake_a", 0]
+
+
+def test_a_cell_another_live_process_holds_is_busy_until_that_process_dies(tmp_path: Path) -> None:
+    from goalbank.reproduce.cells import CellBusy, CellStore
+
+    cells = CellStore(tmp_path, {"budget": 1})
+    lock = cells.path("gain", 0).with_suffix(".lock")
+    lock.parent.mkdir(parents=True)
+    holder = subprocess.Popen([sys.executable, "-c", "import fcntl, os, sys, time; fd = os.open(sys.argv[1], "
+                               "os.O_RDWR | os.O_CREAT); fcntl.flock(fd, fcntl.LOCK_EX); print('held', flush=True); "
+                               "time.sleep(120)", str(lock)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"  # type: ignore[union-attr]
+        calls = []
+        with pytest.raises(CellBusy, match="gain-0"):
+            cells.get(("gain", 0), lambda: calls.append(1) or {"v": 1})
+        assert not calls and not cells.path("gain", 0).exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert cells.get(("gain", 0), lambda: {"v": 2}) == {"v": 2}  # the kernel dropped the dead holder's lock
+    assert cells.computed == ["gain-0"]

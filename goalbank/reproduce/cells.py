@@ -2,17 +2,49 @@
 
 A cell is one (experiment, task, seed, method, hyperparameters) run. Its key names its inputs
 and the protocol's digest, so changing the budget never reads a stale result.
+
+Several workers may share one folder (`goalbank reproduce` started twice, or on machines that
+share it): a worker claims a cell with a non-blocking `flock` on `<cell>.lock` before computing
+it, and a cell another worker holds raises `CellBusy`, so the caller can turn to other work. The
+kernel drops a dead worker's lock, so a crash never leaves a cell claimed forever.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import fcntl
+import os
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from goalbank.fileio import read_json, stable_digest, write_json
+
+
+class CellBusy(Exception):
+    """Another worker is computing this cell now."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(f"another worker is computing {name}")
+        self.name = name
+
+
+@contextlib.contextmanager
+def claimed(lock: Path, wait: bool = False) -> Iterator[None]:
+    """Hold `lock` exclusively for the block; if another process holds it, wait for it (`wait`)
+    or raise CellBusy at once."""
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise CellBusy(lock.stem) from None
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
 
 
 class CellStore:
@@ -29,9 +61,10 @@ class CellStore:
         path = self.path(*key)
         if path.exists():
             return read_json(path)
-        value = compute()
-        write_json(path, value)
-        self.computed.append(path.stem)
+        with claimed(path.with_suffix(".lock")):
+            if not path.exists():  # another worker may have finished it while we looked
+                write_json(path, compute())
+                self.computed.append(path.stem)
         return read_json(path)  # the same types on every path (lists, not arrays)
 
 
@@ -40,4 +73,4 @@ def values_list(values: np.ndarray) -> list[float]:
     return [round(float(v), 6) for v in values]
 
 
-__all__ = ["CellStore", "values_list"]
+__all__ = ["CellBusy", "CellStore", "claimed", "values_list"]

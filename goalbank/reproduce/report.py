@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from goalbank.fileio import atomic_write_bytes, read_json, write_json
-from goalbank.reproduce.cells import CellStore
+from goalbank.reproduce.cells import CellBusy, CellStore, claimed
 from goalbank.reproduce.config import ReproduceConfig
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.registry import EXPERIMENTS
@@ -55,9 +55,22 @@ def write_report(out: Path, cfg: ReproduceConfig, results: dict[str, Any], exper
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
 
 
+def merged(out: Path, protocol: str, results: dict[str, Any], seconds: dict[str, float],
+           name: str) -> tuple[dict[str, Any], dict[str, float]]:
+    """This worker's results over what `results.json` holds now (another worker may have written
+    it since): experiments only the file has are kept, and `name`, just finished here, wins."""
+    disk = read_json(out / "results.json") if (out / "results.json").exists() else {}
+    if disk.get("protocol") != protocol:
+        return results, seconds
+    theirs, their_seconds = disk.get("experiments", {}), disk.get("seconds", {})
+    return ({**theirs, **results, name: results[name]}, {**their_seconds, **seconds})
+
+
 def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], command: str,
-              progress: Any = None, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run `experiments` into `out`; finished cells are reused, so an interrupted run resumes."""
+              progress: Any = None, log: Callable[[str], None] = print, poll_s: float = 30.0) -> dict[str, Any]:
+    """Run `experiments` into `out`; finished cells are reused, so an interrupted run resumes.
+    Workers sharing `out` split the cells: an experiment that meets a cell another worker holds
+    is retried after the others (every `poll_s` seconds once only such experiments are left)."""
     out.mkdir(parents=True, exist_ok=True)
     cells = CellStore(out / "cells", {"config": cfg.to_dict(), "schema": CELL_SCHEMA})
     runner = Runner(cfg, progress, log)
@@ -67,16 +80,29 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
     seconds: dict[str, float] = {}
     write_json(out / "config.json", {"config": cfg.to_dict(), "goalbank": version("goalbank"), "command": command,
                                      "python": sys.version.split()[0], "machine": platform.platform()})  # fmt: skip
-    for exp in experiments:
-        log(f"[bold]{exp.name}[/]: {exp.title}")
-        t0 = time.perf_counter()
-        results[exp.name] = exp.run(runner, cells)
-        seconds[exp.name] = time.perf_counter() - t0
-        if exp.plot is not None:
-            exp.plot(results[exp.name], out / f"{exp.name}.png")
-        write_json(out / "results.json", {"protocol": cells.protocol, "experiments": results, "seconds": seconds})
-        ordered = {k: results[k] for k in EXPERIMENTS if k in results}  # the paper's order, --only runs kept
-        write_report(out, cfg, ordered, EXPERIMENTS, seconds)
+    pending = list(experiments)
+    while pending:
+        busy = []
+        for exp in pending:
+            log(f"[bold]{exp.name}[/]: {exp.title}")
+            t0 = time.perf_counter()
+            try:
+                results[exp.name] = exp.run(runner, cells)
+            except CellBusy as e:  # another worker holds one of its cells: do other work, come back
+                log(f"{exp.name}: {e}; turning to the next experiment and coming back")
+                busy.append(exp)
+                continue
+            seconds[exp.name] = seconds.get(exp.name, 0.0) + time.perf_counter() - t0
+            if exp.plot is not None:
+                exp.plot(results[exp.name], out / f"{exp.name}.png")
+            with claimed(out / ".report.lock", wait=True):  # other workers' finished experiments are kept
+                results, seconds = merged(out, cells.protocol, results, seconds, exp.name)
+                write_json(out / "results.json", {"protocol": cells.protocol, "experiments": results, "seconds": seconds})
+                ordered = {k: results[k] for k in EXPERIMENTS if k in results}  # the paper's order, --only runs kept
+                write_report(out, cfg, ordered, EXPERIMENTS, seconds)
+        if busy and len(busy) == len(pending):
+            time.sleep(poll_s)  # every experiment left waits on another worker
+        pending = busy
     return {"results": results, "seconds": seconds, "computed": cells.computed}
 
 
