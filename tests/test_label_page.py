@@ -129,23 +129,27 @@ def test_label_by_keyboard_and_click_survives_a_killed_server(run_dir: Path, tmp
 
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (make test installs it)")
-def test_five_balanced_rounds_improve_the_hidden_criterion(tmp_path: Path) -> None:
+def test_five_balanced_rounds_improve_the_hidden_criterion_and_win_the_blind_ratings(tmp_path: Path) -> None:
     """The whole loop through the page, as docs/labelling.md's five-round balanced row ran it:
-    label, tune, five rounds from the last tuned goal, then a blind comparison on 200 seeds.
+    label, tune, five rounds from the last tuned goal, then a blind comparison on 400 seeds.
     The hidden criterion (success, clearance, and the rater's judged score) improves with CIs
-    above 0, and the blind ratings put the tuned goal above the prompt. The ratings' own verdict
-    rule is reported, not asserted: at 200 seeds it fell just short (3.3 against 3.6)."""
+    above 0, the blind ratings (tau = 0) clear the verdict rule, and the decisive comparisons
+    pass the sign test. 400 seeds, not 200: at 200 the margin cleared by 0.08 mu, which a few
+    flipped answers would undo, and a CI test must not rest on that."""
     import json
 
     out = tmp_path / "result.json"
     root = Path(__file__).resolve().parents[1]
     r = subprocess.run([sys.executable, str(root / "benchmarks" / "people_ranked.py"), "--rounds", "5", "--rollouts",
-                        "40", "--labels", "120", "--episodes", "200", "--seed", "0", "--pairs", "balanced",
-                        "--out", str(out)], capture_output=True, text=True, timeout=1500)
+                        "40", "--labels", "120", "--episodes", "400", "--seed", "0", "--pairs", "balanced",
+                        "--out", str(out)], capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(out.read_text())
     for name in ("judged", "success", "clearance"):
         assert result["hidden_criterion"][name]["tuned - prompt"]["lo"] > 0, name
     (row,) = result["ratings"]["people_ranked"]
     (against,) = row["against"].values()
-    assert against["games"] == 200 and row["rating"]["mu"] > against["mu"]
+    assert against["games"] == 400 and row["rating"]["mu"] > against["mu"]
+    assert against["verdict"] == "better", (row["rating"], against)
+    d = against["decisive"]
+    assert d["won"] > d["lost"] and d["sign_test_p"] < 1e-3, d
