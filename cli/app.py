@@ -57,12 +57,12 @@ def main() -> None:
         raise SystemExit(e.exit_code) from None
     except typer.Abort:
         raise SystemExit(130) from None
-    except Exception as e:  # click usage errors
+    except Exception as e:  # usage errors: click's, or typer's own copy of click (typer >= 0.24)
         import click
 
-        if isinstance(e, click.ClickException):
-            e.show()
-            raise SystemExit(e.exit_code) from None
+        if isinstance(e, click.ClickException) or (isinstance(e, typer.TyperException) and hasattr(e, "show")):
+            e.show()  # type: ignore[attr-defined]
+            raise SystemExit(getattr(e, "exit_code", 2)) from None
         raise
 
 

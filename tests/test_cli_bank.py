@@ -166,3 +166,12 @@ def test_list_fits_80_columns_and_wide_shows_everything(filled: GoalBank) -> Non
         wide = run_cli(*args, "--wide", bank=filled.root).stdout
         assert "[" in wide  # the CIs
     assert "prompt" in run_cli("list", "--wide", bank=filled.root).stdout
+
+
+@pytest.mark.parametrize("args", [["eval", "--episodes", "abc"], ["tune", "--nosuch"], ["reproduce", "--workers", "0"],
+                                  ["lisst"]])  # fmt: skip
+def test_usage_errors_are_one_clear_message_without_a_traceback(args: list[str], tmp_path: Path) -> None:
+    """typer >= 0.24 raises its own copy of click's usage errors; they must read as usage errors."""
+    r = run_cli(*args, bank=tmp_path / "bank")
+    assert r.returncode == 2 and "Error:" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert not (tmp_path / "bank").exists()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -22,12 +23,16 @@ def reproduce_cli(*args: str, timeout: int = 2400) -> subprocess.CompletedProces
 
 
 @pytest.mark.slow
-def test_reproduce_quick_writes_the_whole_report_and_a_rerun_redoes_nothing(tmp_path: Path) -> None:
+def test_reproduce_quick_on_two_workers_writes_the_whole_report_and_a_rerun_redoes_nothing(tmp_path: Path) -> None:
     from goalbank.reproduce.registry import EXPERIMENTS
 
     out = tmp_path / "report"
-    first = reproduce_cli("--quick", "--out", str(out))
+    first = reproduce_cli("--quick", "--out", str(out), "--workers", "2")  # this process and one more
     assert first.returncode == 0, first.stderr[-3000:]
+    worker_log = (out / "workers" / "worker-2.log").read_text()
+    counts = [int(re.search(r"\((\d+) runs computed", text).group(1)) for text in (first.stdout, worker_log)]  # type: ignore[union-attr]
+    assert counts[0] > 0 and counts[1] > 0, counts  # both did part of the work...
+    assert sum(counts) == len(list((out / "cells").rglob("*.json")))  # ...and no run was computed twice
     report = (out / "report.md").read_text()
     results = json.loads((out / "results.json").read_text())["experiments"]
     config = json.loads((out / "config.json").read_text())
