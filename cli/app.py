@@ -57,13 +57,24 @@ def main() -> None:
         raise SystemExit(e.exit_code) from None
     except typer.Abort:
         raise SystemExit(130) from None
-    except Exception as e:  # usage errors: click's, or typer's own copy of click (typer >= 0.24)
-        import click
-
-        if isinstance(e, click.ClickException) or (isinstance(e, typer.TyperException) and hasattr(e, "show")):
+    except Exception as e:  # usage errors: typer's own copy of click (typer >= 0.24), or click's
+        if is_usage_error(e):
             e.show()  # type: ignore[attr-defined]
             raise SystemExit(getattr(e, "exit_code", 2)) from None
         raise
+
+
+def is_usage_error(e: Exception) -> bool:
+    """typer >= 0.24 vendors click (its errors derive from typer.TyperException); older typer
+    raises click's own, and click is then installed because typer needs it."""
+    vendored = getattr(typer, "TyperException", None)  # absent before typer 0.24
+    if vendored is not None and isinstance(e, vendored) and hasattr(e, "show"):
+        return True
+    try:
+        import click
+    except ImportError:
+        return False
+    return isinstance(e, click.ClickException)
 
 
 if __name__ == "__main__":

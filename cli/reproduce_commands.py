@@ -35,21 +35,26 @@ def reproduce(
     Finished runs are kept under OUT/cells, so rerunning after an interruption redoes nothing."""
     from goalbank.reproduce.config import ReproduceConfig, quick_config
     from goalbank.reproduce.registry import select
+    from goalbank.reproduce.workers import COMMAND_ENV
 
     experiments = select(only)
     cfg = quick_config() if quick else ReproduceConfig()
-    command = os.environ.get("GOALBANK_REPRODUCE_COMMAND") or " ".join(["goalbank", *sys.argv[1:]])  # a worker's: the typed one
+    command = os.environ.get(COMMAND_ENV) or " ".join(["goalbank", *sys.argv[1:]])  # a worker records the typed one
     done = run_with_workers(out, cfg, experiments, command, workers, [*(f"--only={n}" for n in only or []),
                                                                       *(["--quick"] if quick else [])])
     for name, result in done["results"].items():
         for v in result.get("verdicts", []):
             console.print(f"{name}: [bold]{v['label']}[/] — {v['claim']} ({v['wins']} better, {v['ties']} "
                           f"within noise, {v['losses']} worse)")  # fmt: skip
-    console.print(f"report: {out / 'report.md'} ({len(done['computed'])} runs computed, the rest read back)")
+    console.print(f"report: {out / 'report.md'} ({len(done['computed'])} runs computed by this process, the rest "
+                  "read back or left to other workers)")
 
 
 def run_with_workers(out: Path, cfg, experiments: list, command: str, workers: int, args: list[str]) -> dict:
-    """This process is worker 1; `workers - 1` more run the same command on OUT beside it."""
+    """This process is worker 1; `workers - 1` more run the same command on OUT beside it. If
+    this one is interrupted (Ctrl-C or SIGTERM), the others are stopped too."""
+    import signal
+
     import torch
 
     from goalbank.progress import make_progress
@@ -62,15 +67,16 @@ def run_with_workers(out: Path, cfg, experiments: list, command: str, workers: i
     if workers > 1:
         out.mkdir(parents=True, exist_ok=True)
         torch.set_num_threads(threads)
+        signal.signal(signal.SIGTERM, signal.getsignal(signal.SIGINT))  # SIGTERM unwinds as Ctrl-C does
         others = start_workers(out, args, workers - 1, threads, command)
         err_console.print(f"{workers} workers on {out} ({threads} thread(s) each); the others log to {out / 'workers'}")
     try:
         with make_progress(err_console) as progress:
             done = run_reproduce(out, cfg, experiments, command, progress=progress, log=err_console.print)
+        finish_workers(others)
     except BaseException:
         stop_workers(others)
         raise
-    finish_workers(others)
     return done
 
 

@@ -159,7 +159,7 @@ class LabelledPairs:
 @dataclass(frozen=True)
 class RatedLabelPairs:
     """People-ranked PGT as the paper runs it: every rollout rated from people's answers
-    (openskill's Thurstone-Mosteller, as the blind comparisons are rated), then the i-th best
+    (openskill's Thurstone-Mosteller with its default tau, in the order given), then the i-th best
     paired with the i-th worst by mu, as reward-ranked PGT pairs by return."""
 
     path: Path

@@ -130,12 +130,11 @@ def test_label_by_keyboard_and_click_survives_a_killed_server(run_dir: Path, tmp
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (make test installs it)")
 def test_five_balanced_rounds_improve_the_hidden_criterion_and_win_the_blind_ratings(tmp_path: Path) -> None:
-    """The whole loop through the page, as docs/labelling.md's five-round balanced row ran it:
+    """The whole loop through the page, as docs/labelling.md's five-round balanced rows ran it:
     label, tune, five rounds from the last tuned goal, then a blind comparison on 400 seeds.
     The hidden criterion (success, clearance, and the rater's judged score) improves with CIs
-    above 0, the blind ratings (tau = 0) clear the verdict rule, and the decisive comparisons
-    pass the sign test. 400 seeds, not 200: at 200 the margin cleared by 0.08 mu, which a few
-    flipped answers would undo, and a CI test must not rest on that."""
+    above 0, the order-free blind ratings clear the verdict rule, and the decisive comparisons
+    pass the sign test. 400 seeds, not 200: at 200 the ratings do not clear the rule."""
     import json
 
     out = tmp_path / "result.json"

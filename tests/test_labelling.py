@@ -14,7 +14,7 @@ import pytest
 
 from goalbank.errors import GoalbankError
 from goalbank.labelling.choice import next_comparison, next_pair
-from goalbank.labelling.ratings import VERSION_TAU, decisive_counts, rate
+from goalbank.labelling.ratings import VERSION_TAU, decisive_counts, rate, rate_versions
 from goalbank.labelling.store import LabelStore
 from goalbank.pairs import load_labelled_pairs
 
@@ -78,6 +78,23 @@ def test_version_ratings_grow_surer_with_comparisons_and_the_sign_test_counts_de
     expected = 2 * sum(math.comb(240, i) for i in range(81)) / 2**240
     assert counts.p_value() == pytest.approx(expected, rel=1e-9)
     assert decisive_counts([], key).p_value() == 1.0
+
+
+def test_version_ratings_do_not_depend_on_the_order_of_the_answers(tmp_path: Path) -> None:
+    """One online pass does (the same answers, reversed, move mu); the mean over shuffles of the
+    canonically ordered answers is the same for any arrival order."""
+    forward, backward = LabelStore(tmp_path / "f.jsonl"), LabelStore(tmp_path / "b.jsonl")
+    answers = ["left"] * 30 + ["right"] * 10 + ["equal"] * 8
+    for i, a in enumerate(answers):
+        forward.add(f"r{i}", f"a{i}", f"b{i}", a, "compare")
+    for i, a in reversed(list(enumerate(answers))):
+        backward.add(f"r{i}", f"a{i}", f"b{i}", a, "compare")
+    key = {**{f"a{i}": "v2" for i in range(48)}, **{f"b{i}": "v1" for i in range(48)}}
+    one_pass = [rate(s.labels(), key, tau=VERSION_TAU)["v2"].mu for s in (forward, backward)]
+    assert abs(one_pass[0] - one_pass[1]) > 0.1
+    averaged = [rate_versions(s.labels(), key) for s in (forward, backward)]
+    assert averaged[0] == averaged[1] and averaged[0]["v2"].mu > averaged[0]["v1"].mu
+    assert min(one_pass) < averaged[0]["v2"].mu < max(one_pass)
 
 
 def test_balanced_rule_judges_every_rollout_about_equally_and_never_repeats_a_pair(tmp_path: Path) -> None:

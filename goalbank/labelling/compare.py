@@ -95,18 +95,17 @@ def compare_session(folder: Path, body: dict[str, Any]) -> LabelSession:
 
 def ratings_of(folder: Path) -> tuple[dict[int, dict[str, Any]], dict[str, Any]]:
     """Per version number, its rating from this folder's labels; and the session's details."""
-    from goalbank.labelling.ratings import VERSION_TAU, decisive_counts, rate
+    from goalbank.labelling.ratings import RATING_RULE, decisive_counts, rate_versions
 
     body = json.loads((folder / "compare.json").read_text())
     labels = LabelStore(folder / "labels.jsonl").labels()
     key = {item: f"v{v['ref'].rsplit(':v', 1)[1]}" for item, v in body["items"].items()}
-    ratings = rate(labels, key, tau=VERSION_TAU)
+    ratings = rate_versions(labels, key)
     out = {int(v[1:]): r.to_dict() for v, r in ratings.items()}
     details = {"labels": len(labels), "raters": sorted({lab.rater for lab in labels}), "split": body["split"],
                "seeds": len({v["seed"] for v in body["items"].values()}), "versions": body["versions"],
-               "decisive": decisive_counts(labels, key).to_dict(),
-               "protocol": "blind: one comparison per seed per rater, sides at random; openskill Thurstone-Mosteller, "
-                           "tau = 0; sign test on decisive comparisons"}
+               "decisive": decisive_counts(labels, key).to_dict(), "rating_rule": RATING_RULE,
+               "protocol": "blind: one comparison per seed per rater, sides at random; openskill Thurstone-Mosteller"}
     return out, details
 
 
@@ -120,7 +119,9 @@ def store_ratings(bank: Any, folder: Path) -> dict[str, Any] | None:
         return None
     body = json.loads((folder / "compare.json").read_text())
     labels = LabelStore(folder / "labels.jsonl").labels()  # the answers in force, after any undo
-    session = f"{folder.name}-{hashlib.sha256(' '.join(lab.id for lab in labels).encode()).hexdigest()[:12]}"
+    # the rule is part of the session's name: the same labels rated by a later rule are a new session
+    digest = hashlib.sha256(" ".join([details["rating_rule"], *(lab.id for lab in labels)]).encode()).hexdigest()[:12]
+    session = f"{folder.name}-{digest}"
     with contextlib.suppress(AlreadyExists):  # these very labels were stored before: nothing new to keep
         store_session(bank, body["task"], session, ratings, details)
     return {"session": session, "ratings": ratings, **details}

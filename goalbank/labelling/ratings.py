@@ -10,10 +10,18 @@ little uncertain, so the `uncertain` pair rule keeps exploring. Comparing goal v
 tau = 0 (`VERSION_TAU`): a stored version is frozen, its skill cannot drift, and with tau > 0
 sigma settles near 1.2 however many comparisons are made, so the verdict rule could never mean
 "more comparisons, more certainty".
+
+openskill's update is online, so one pass over the answers gives a mu that depends on their
+order; the order of a blind comparison's answers is arbitrary. Versions are therefore rated as
+the mean over `VERSION_ORDERINGS` shuffles of the answers (from a canonical order and a fixed seed,
+so a rating is a function of the set of answers alone). One pass of one comparison's real answers cleared the verdict
+rule in 61 of 200 orderings.
 """
 
 from __future__ import annotations
 
+import random
+import statistics
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -26,6 +34,11 @@ from goalbank.stats import sign_test
 LABELLING_TAU = 25.0 / 300.0
 #: no dynamics for frozen goal versions (see the module docstring)
 VERSION_TAU = 0.0
+#: shuffles of the answers a version rating averages over, and their seed
+VERSION_ORDERINGS = 100
+ORDERING_SEED = 0
+#: recorded with every stored comparison session, so ratings under different rules are told apart
+RATING_RULE = f"openskill Thurstone-Mosteller, tau {VERSION_TAU:g}, mean over {VERSION_ORDERINGS} orderings (seed {ORDERING_SEED})"
 
 
 @dataclass(frozen=True)
@@ -100,6 +113,20 @@ def decisive_counts(labels: Iterable[Label], key: dict[str, str]) -> DecisiveCou
         else:
             wins[a if lab.answer == "left" else b] += 1
     return DecisiveCounts(wins, draws)
+
+
+def rate_versions(labels: Iterable[Label], key: dict[str, str]) -> dict[str, Rating]:
+    """Order-free ratings of goal versions: tau = 0, mu and sigma averaged over shuffles of the
+    answers (see the module docstring)."""
+    answers = sorted((lab for lab in labels if lab.answer != "skip" and key[lab.left] != key[lab.right]),
+                     key=lambda lab: (lab.rater, lab.left, lab.right))  # the set of answers, not their arrival order
+    rng = random.Random(ORDERING_SEED)
+    runs = []
+    for _ in range(VERSION_ORDERINGS):
+        rng.shuffle(answers)
+        runs.append(rate(answers, key, tau=VERSION_TAU))
+    return {name: Rating(statistics.fmean(r[name].mu for r in runs), statistics.fmean(r[name].sigma for r in runs),
+                        runs[0][name].games) for name in (runs[0] if runs else {})}  # fmt: skip
 
 
 def draw_probability(a: Rating, b: Rating) -> float:

@@ -55,22 +55,23 @@ def write_report(out: Path, cfg: ReproduceConfig, results: dict[str, Any], exper
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
 
 
-def merged(out: Path, protocol: str, results: dict[str, Any], seconds: dict[str, float],
-           name: str) -> tuple[dict[str, Any], dict[str, float]]:
-    """This worker's results over what `results.json` holds now (another worker may have written
-    it since): experiments only the file has are kept, and `name`, just finished here, wins."""
+def merged(out: Path, protocol: str, results: dict[str, Any], seconds: dict[str, float], name: str,
+           result: dict[str, Any], took: float) -> tuple[dict[str, Any], dict[str, float]]:
+    """`name`'s fresh result over what `results.json` holds now (another worker may have written
+    it since), over what this worker read at its start."""
     disk = read_json(out / "results.json") if (out / "results.json").exists() else {}
-    if disk.get("protocol") != protocol:
-        return results, seconds
-    theirs, their_seconds = disk.get("experiments", {}), disk.get("seconds", {})
-    return ({**theirs, **results, name: results[name]}, {**their_seconds, **seconds})
+    theirs = disk if disk.get("protocol") == protocol else {}
+    return ({**results, **theirs.get("experiments", {}), name: result},
+            {**seconds, **theirs.get("seconds", {}), name: took})
 
 
 def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], command: str,
               progress: Any = None, log: Callable[[str], None] = print, poll_s: float = 30.0) -> dict[str, Any]:
     """Run `experiments` into `out`; finished cells are reused, so an interrupted run resumes.
-    Workers sharing `out` split the cells: an experiment that meets a cell another worker holds
-    is retried after the others (every `poll_s` seconds once only such experiments are left)."""
+
+    Workers sharing `out` split the work: each experiment is claimed while a worker runs it, and
+    each cell while one computes it. An experiment (or one of its cells) another worker holds is
+    retried after the others, every `poll_s` seconds once only such experiments are left."""
     out.mkdir(parents=True, exist_ok=True)
     cells = CellStore(out / "cells", {"config": cfg.to_dict(), "schema": CELL_SCHEMA})
     runner = Runner(cfg, progress, log)
@@ -78,25 +79,31 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
     # results of another budget (a --quick run into a full run's folder) are never mixed in
     results: dict[str, Any] = earlier.get("experiments", {}) if earlier.get("protocol") == cells.protocol else {}
     seconds: dict[str, float] = {}
+    spent: dict[str, float] = {}  # this worker's time per experiment, attempts cut short by a busy cell included
     write_json(out / "config.json", {"config": cfg.to_dict(), "goalbank": version("goalbank"), "command": command,
                                      "python": sys.version.split()[0], "machine": platform.platform()})  # fmt: skip
-    pending = list(experiments)
+    pending, deferred = list(experiments), set()
     while pending:
         busy = []
         for exp in pending:
-            log(f"[bold]{exp.name}[/]: {exp.title}")
+            if exp.name not in deferred:
+                log(f"[bold]{exp.name}[/]: {exp.title}")
             t0 = time.perf_counter()
             try:
-                results[exp.name] = exp.run(runner, cells)
-            except CellBusy as e:  # another worker holds one of its cells: do other work, come back
-                log(f"{exp.name}: {e}; turning to the next experiment and coming back")
+                with claimed(out / "workers" / f"{exp.name}.lock"):
+                    result = exp.run(runner, cells)
+            except CellBusy as e:  # another worker holds it or one of its cells: do other work, come back
+                if exp.name not in deferred:
+                    log(f"{exp.name}: {e}; coming back to it after the others")
+                deferred.add(exp.name)
                 busy.append(exp)
                 continue
-            seconds[exp.name] = seconds.get(exp.name, 0.0) + time.perf_counter() - t0
-            if exp.plot is not None:
-                exp.plot(results[exp.name], out / f"{exp.name}.png")
-            with claimed(out / ".report.lock", wait=True):  # other workers' finished experiments are kept
-                results, seconds = merged(out, cells.protocol, results, seconds, exp.name)
+            finally:
+                spent[exp.name] = spent.get(exp.name, 0.0) + time.perf_counter() - t0
+            with claimed(out / "workers" / "report.lock", wait=True):  # other workers' experiments are kept
+                results, seconds = merged(out, cells.protocol, results, seconds, exp.name, result, spent[exp.name])
+                if exp.plot is not None:
+                    exp.plot(result, out / f"{exp.name}.png")
                 write_json(out / "results.json", {"protocol": cells.protocol, "experiments": results, "seconds": seconds})
                 ordered = {k: results[k] for k in EXPERIMENTS if k in results}  # the paper's order, --only runs kept
                 write_report(out, cfg, ordered, EXPERIMENTS, seconds)

@@ -16,6 +16,9 @@ from pathlib import Path
 
 from goalbank.errors import GoalbankError
 
+#: the command a person typed, which every worker records in config.json
+COMMAND_ENV = "GOALBANK_REPRODUCE_COMMAND"
+
 
 @dataclass
 class Worker:
@@ -28,8 +31,6 @@ def threads_per_worker(workers: int, cores: int) -> int:
     return max(1, cores // workers)
 
 
-#: the command a person typed, which every worker records in config.json
-COMMAND_ENV = "GOALBANK_REPRODUCE_COMMAND"
 
 
 def start_workers(out: Path, args: list[str], extra: int, threads: int, command: str) -> list[Worker]:
@@ -40,20 +41,25 @@ def start_workers(out: Path, args: list[str], extra: int, threads: int, command:
     started = []
     for k in range(2, extra + 2):  # the command's own process is worker 1
         log = logs / f"worker-{k}.log"
-        with log.open("w") as f:
+        with log.open("a") as f:  # a resumed run's log follows the earlier one's
             proc = subprocess.Popen([sys.executable, "-m", "goalbank.cli.app", "reproduce", "--out", str(out), *args],
                                     stdout=f, stderr=subprocess.STDOUT, env=env)  # fmt: skip
         started.append(Worker(k, proc, log))
     return started
 
 
-def stop_workers(workers: list[Worker]) -> None:
-    """On an interruption: stop the others too (their finished cells are kept)."""
+def stop_workers(workers: list[Worker], grace_s: float = 30.0) -> None:
+    """On an interruption: stop the others too (their finished cells are kept); a worker that
+    has not stopped `grace_s` seconds after SIGTERM is killed."""
     for w in workers:
         if w.process.poll() is None:
             w.process.terminate()
     for w in workers:
-        w.process.wait()
+        try:
+            w.process.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            w.process.kill()
+            w.process.wait()
 
 
 def finish_workers(workers: list[Worker]) -> None:
