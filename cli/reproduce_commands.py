@@ -63,14 +63,15 @@ def run_with_workers(out: Path, cfg, experiments: list, command: str, workers: i
     from goalbank.threads import usable_cores
 
     threads = threads_per_worker(workers, usable_cores())
-    others = []
+    others: list = []
     if workers > 1:
         out.mkdir(parents=True, exist_ok=True)
         torch.set_num_threads(threads)
         signal.signal(signal.SIGTERM, signal.getsignal(signal.SIGINT))  # SIGTERM unwinds as Ctrl-C does
-        others = start_workers(out, args, workers - 1, threads, command)
-        err_console.print(f"{workers} workers on {out} ({threads} thread(s) each); the others log to {out / 'workers'}")
     try:
+        if workers > 1:
+            start_workers(out, args, workers - 1, threads, command, others)
+            err_console.print(f"{workers} workers on {out} ({threads} thread(s) each); the others log to {out / 'workers'}")
         with make_progress(err_console) as progress:
             done = run_reproduce(out, cfg, experiments, command, progress=progress, log=err_console.print)
         finish_workers(others)

@@ -231,3 +231,34 @@ def test_a_cell_another_live_process_holds_is_busy_until_that_process_dies(tmp_p
         holder.wait()
     assert cells.get(("gain", 0), lambda: {"v": 2}) == {"v": 2}  # the kernel dropped the dead holder's lock
     assert cells.computed == ["gain-0"]
+
+
+def test_stopping_the_command_stops_its_other_workers(tmp_path: Path) -> None:
+    """SIGTERM to `goalbank reproduce --workers 2` unwinds as Ctrl-C does: no worker outlives it."""
+    import signal
+    import time
+
+    out = tmp_path / "report"
+    env = dict(os.environ, COLUMNS="200", NO_COLOR="1")
+    parent = subprocess.Popen([sys.executable, "-m", "goalbank.cli.app", "reproduce", "--quick", "--workers", "2",
+                               "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)  # fmt: skip
+
+    def workers() -> list[int]:
+        pids = []
+        for proc in Path("/proc").iterdir():
+            try:
+                cmd = (proc / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if proc.name.isdigit() and int(proc.name) != parent.pid and str(out).encode() in cmd and b"reproduce" in cmd:
+                pids.append(int(proc.name))
+        return pids
+
+    log, deadline = out / "workers" / "worker-2.log", time.time() + 120
+    while not (log.exists() and log.stat().st_size) and time.time() < deadline:  # the worker is at work
+        time.sleep(0.2)
+    assert workers(), "the second worker never started"
+    parent.send_signal(signal.SIGTERM)
+    parent.communicate(timeout=120)
+    assert parent.returncode != 0
+    assert not workers()

@@ -33,19 +33,18 @@ def threads_per_worker(workers: int, cores: int) -> int:
 
 
 
-def start_workers(out: Path, args: list[str], extra: int, threads: int, command: str) -> list[Worker]:
-    """Start `extra` more `goalbank reproduce ARGS` processes on `out`, output to OUT/workers/."""
+def start_workers(out: Path, args: list[str], extra: int, threads: int, command: str, started: list[Worker]) -> None:
+    """Start `extra` more `goalbank reproduce ARGS` processes on `out`, output to OUT/workers/;
+    each is added to `started` as it starts, so an interruption meanwhile can still stop it."""
     logs = out / "workers"
     logs.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "COLUMNS": "120", "NO_COLOR": "1", COMMAND_ENV: command}
-    started = []
     for k in range(2, extra + 2):  # the command's own process is worker 1
         log = logs / f"worker-{k}.log"
         with log.open("a") as f:  # a resumed run's log follows the earlier one's
             proc = subprocess.Popen([sys.executable, "-m", "goalbank.cli.app", "reproduce", "--out", str(out), *args],
                                     stdout=f, stderr=subprocess.STDOUT, env=env)  # fmt: skip
         started.append(Worker(k, proc, log))
-    return started
 
 
 def stop_workers(workers: list[Worker], grace_s: float = 30.0) -> None:
