@@ -31,7 +31,7 @@ def ratings_table(result: dict) -> Table:
     from goalbank.bank.ratings import verdict
 
     table = Table(title=f"people's ratings ({result['labels']} answers, {len(result['raters'])} rater(s); "
-                        "openskill Thurstone-Mosteller, tau 0)")
+                        f"{result['rating_rule']})")
     for col in ("version", "mu", "sigma", "ordinal", "comparisons"):
         table.add_column(col, no_wrap=True)
     for v, r in sorted(result["ratings"].items()):

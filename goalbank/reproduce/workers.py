@@ -31,8 +31,6 @@ def threads_per_worker(workers: int, cores: int) -> int:
     return max(1, cores // workers)
 
 
-
-
 def start_workers(out: Path, args: list[str], extra: int, threads: int, command: str, started: list[Worker]) -> None:
     """Start `extra` more `goalbank reproduce ARGS` processes on `out`, output to OUT/workers/;
     each is added to `started` as it starts, so an interruption meanwhile can still stop it."""
