@@ -66,6 +66,15 @@ def test_the_cli_lists_the_registry_s_experiments() -> None:
     assert tuple(EXPERIMENTS) == EXPERIMENT_NAMES
 
 
+def test_a_run_takes_every_experiment_once_cheapest_first_and_only_keeps_that_order() -> None:
+    from goalbank.reproduce.registry import EXPERIMENTS, RUN_ORDER, select
+
+    assert sorted(RUN_ORDER) == sorted(EXPERIMENTS)
+    assert [e.name for e in select(None)] == list(RUN_ORDER)
+    assert RUN_ORDER.index("gain_table") < RUN_ORDER.index("multitask")  # the six-task fine-tunes go last
+    assert [e.name for e in select(["multitask", "gain_table"])] == ["gain_table", "multitask"]
+
+
 def test_cells_are_reused_by_key_and_never_across_protocols(tmp_path: Path) -> None:
     from goalbank.reproduce.cells import CellStore
 
@@ -172,6 +181,26 @@ def test_a_report_never_mixes_in_results_of_another_budget(tmp_path: Path) -> No
     assert stored["protocol"] == CellStore(tmp_path, {"config": quick_config().to_dict(), "schema": CELL_SCHEMA}).protocol
     assert done["results"] == {"gain_table": {"rows": [], "verdicts": []}}
     assert "dpo_vs_bc" not in stored["experiments"]  # the other budget's result was dropped, not kept
+
+
+def test_a_partial_report_names_what_has_not_run_and_sums_every_session_s_compute(tmp_path: Path) -> None:
+    from goalbank.reproduce.config import quick_config
+    from goalbank.reproduce.experiment import Experiment
+    from goalbank.reproduce.report import reproduce
+
+    def run(runner, cells):  # two timed runs (one read back from an "earlier session"), one untimed
+        for i in range(2):
+            cells.get(("run", i), lambda i=i: {"seconds": 1800.0 * (i + 1)})
+        cells.get(("untimed",), lambda: {"score": 1.0})
+        return {"rows": [], "verdicts": []}  # what the real gain table renders when empty
+
+    fake = Experiment("gain_table", "t", "c", run=run, render=lambda r: ["x"])
+    reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)
+    reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)  # resumed: the same cells count once
+    report = (tmp_path / "report.md").read_text()
+    assert "summed over 2 runs" in report and "1.5 core-hours" in report
+    not_run = re.search(r"\*\*Not run yet:\*\* (.*)\. Their claims", report).group(1)
+    assert "`gain_table`" not in not_run and "`dpo_vs_bc`" in not_run and "`multitask`" in not_run
 
 
 WORKER = """

@@ -67,6 +67,14 @@ class CellStore:
                 self.computed.append(path.stem)
         return read_json(path)  # the same types on every path (lists, not arrays)
 
+    def compute(self) -> tuple[int, float]:
+        """How many finished runs record their time, and their seconds summed: the run's cost
+        over every session that resumed it (a report's per-experiment wall time is only the last
+        session's)."""
+        timed = [s for f in sorted((self.root / self.protocol).glob("*.json"))
+                 if (s := read_json(f).get("seconds")) is not None]  # fmt: skip
+        return len(timed), float(sum(timed))
+
 
 def values_list(values: np.ndarray) -> list[float]:
     """Per-episode results as stored in a cell (paired statistics are computed from them later)."""

@@ -1,4 +1,5 @@
-"""The experiments of `goalbank reproduce`, in the paper's order (`--only` takes these names)."""
+"""The experiments of `goalbank reproduce`: the paper's order (the report's, and the names `--only`
+takes) and the order a run takes them in."""
 
 from __future__ import annotations
 
@@ -21,16 +22,31 @@ EXPERIMENTS: dict[str, Experiment] = {
     for m in (gain_table, dpo_vs_bc, loss_ablation, finetune_ood, multitask, continual, peft_baselines, prompt_robustness,
               sample_efficiency)
 }  # fmt: skip
+#: the order a run takes them in, cheapest first (tuning runs at the full budget, cells another
+#: experiment shares counted once): a run cut short has then finished the most experiments. The
+#: report keeps the paper's order.
+RUN_ORDER: tuple[str, ...] = (
+    "gain_table",  # 24 runs of 3 iterations, 12 canonical-phrase scores
+    "prompt_robustness",  # 10 runs and their prompts' validation scores
+    "sample_efficiency",  # 24 runs of 1 iteration
+    "dpo_vs_bc",  # 36 runs, 6 shared with the gain table
+    "loss_ablation",  # 54 runs of 1 iteration
+    "finetune_ood",  # 18 fine-tuning runs; PGT's are dpo_vs_bc's
+    "continual",  # 30 sequences of 3 one-iteration stages
+    "peft_baselines",  # 54 runs (LoRA, BitFit, VeRA)
+    "multitask",  # 6 six-task fine-tunes, 18 more single-task fine-tunes, 12 more PGT runs
+)
 
 
 def select(only: list[str] | None) -> list[Experiment]:
+    """The experiments to run, in RUN_ORDER."""
     if not only:
-        return list(EXPERIMENTS.values())
+        return [EXPERIMENTS[n] for n in RUN_ORDER]
     unknown = [n for n in only if n not in EXPERIMENTS]
     if unknown:
         raise GoalbankError(f"unknown experiment {', '.join(map(repr, unknown))}",
                             hint=f"--only takes: {', '.join(EXPERIMENTS)}")  # fmt: skip
-    return [EXPERIMENTS[n] for n in only]
+    return [EXPERIMENTS[n] for n in RUN_ORDER if n in only]
 
 
-__all__ = ["EXPERIMENTS", "select"]
+__all__ = ["EXPERIMENTS", "RUN_ORDER", "select"]

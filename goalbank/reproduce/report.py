@@ -25,7 +25,9 @@ from goalbank.reproduce.registry import EXPERIMENTS
 from goalbank.reproduce.runs import CELL_SCHEMA, Runner
 
 
-def header(cfg: ReproduceConfig, seconds: dict[str, float]) -> list[str]:
+def header(cfg: ReproduceConfig, seconds: dict[str, float], compute: tuple[int, float] | None = None,
+           pending: list[str] | None = None) -> list[str]:
+    """The protocol, the time spent, and which experiments have no result yet."""
     c = cfg
     return [
         "# goalbank reproduce: the paper's experiments on the embedded default (BabyAI)", "",
@@ -37,12 +39,16 @@ def header(cfg: ReproduceConfig, seconds: dict[str, float]) -> list[str]:
         f"half-width; differences are paired, with 95% CIs). Tuning seeds: {', '.join(map(str, c.seeds))}.", "",
         "Wall time per experiment (cells read back from an earlier run cost nothing): "
         + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".", "",
+        *([f"Compute in the finished runs (each run's own `seconds`, summed over {compute[0]} runs in `cells/`, "
+           f"across every session that resumed this folder): {compute[1] / 3600:.1f} core-hours.", ""] if compute else []),
+        *([f"**Not run yet:** {', '.join(f'`{n}`' for n in pending)}. Their claims have no verdict here.", ""]
+          if pending else []),
     ]  # fmt: skip
 
 
 def write_report(out: Path, cfg: ReproduceConfig, results: dict[str, Any], experiments: dict[str, Experiment],
-                 seconds: dict[str, float]) -> None:
-    lines = header(cfg, seconds)
+                 seconds: dict[str, float], compute: tuple[int, float] | None = None) -> None:
+    lines = header(cfg, seconds, compute, [n for n in experiments if n not in results])
     verdicts = [v for r in results.values() for v in r.get("verdicts", [])]
     if verdicts:
         lines += ["## The paper's claims", ""] + [f"- **{v['label']}**: {v['claim']} ({v['wins']} better, "
@@ -106,7 +112,7 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
                     exp.plot(result, out / f"{exp.name}.png")
                 write_json(out / "results.json", {"protocol": cells.protocol, "experiments": results, "seconds": seconds})
                 ordered = {k: results[k] for k in EXPERIMENTS if k in results}  # the paper's order, --only runs kept
-                write_report(out, cfg, ordered, EXPERIMENTS, seconds)
+                write_report(out, cfg, ordered, EXPERIMENTS, seconds, cells.compute())
         if busy and len(busy) == len(pending):
             time.sleep(poll_s)  # every experiment left waits on another worker
         pending = busy

@@ -164,8 +164,7 @@ class Runner:
         if method != "full":
             params = inject(adapter, method, PEFT_RANKS[method])
             factory, trainable_count = peft_trainable_factory(params), sum(p.numel() for p in params)
-        stages = {"prompt": self.evaluate(adapter, spec, goal, "prompt")}
-        used, outcomes = 0, []
+        used, outcomes, done = 0, [], 0
         for it in range(1, cfg.iterations + 1):
             try:
                 info = finetune_stage(adapter, spec, goal, cfg, lr, it, self.progress, seed_offset=used,
@@ -173,9 +172,12 @@ class Runner:
             except NoPreferenceSignalError as e:
                 outcomes.append(f"stopped: {e.message}")
                 break
-            used += info["n_rollouts"]
+            used, done = used + info["n_rollouts"], it
             outcomes.append(info["outcome"])
-            stages[f"iter{it}"] = self.evaluate(adapter, spec, goal, f"{method} iter {it}")
+        # only the final policy is scored: every table compares final results, and the prompt's
+        # row is the PGT run's on the same seeds (the untouched policy with the same goal)
+        stage = f"iter{done}" if done else "prompt"
+        stages = {stage: self.evaluate(adapter, spec, goal, f"{method} {stage}")}
         return {
             "task": spec.name, "seed": cfg.seed, "method": method, "lr": lr, "trainable_parameters": trainable_count,
             "stages": stages, "outcomes": outcomes, "sweep_score": self.sweep_score(adapter, spec, goal),
