@@ -67,7 +67,9 @@ def run_with_workers(out: Path, cfg, experiments: list, command: str, workers: i
     if workers > 1:
         out.mkdir(parents=True, exist_ok=True)
         torch.set_num_threads(threads)
-        signal.signal(signal.SIGTERM, signal.getsignal(signal.SIGINT))  # SIGTERM unwinds as Ctrl-C does
+        # SIGTERM unwinds as Ctrl-C does; not SIGINT's own handler, which a shell script's background
+        # job has set to "ignore" (copying it made such a command immune to SIGTERM)
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         if workers > 1:
             start_workers(out, args, workers - 1, threads, command, others)

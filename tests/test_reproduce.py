@@ -3,6 +3,7 @@ the pieces its baselines rest on (PEFT injection, verdicts)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -262,15 +263,19 @@ def test_a_cell_another_live_process_holds_is_busy_until_that_process_dies(tmp_p
     assert cells.computed == ["gain-0"]
 
 
-def test_stopping_the_command_stops_its_other_workers(tmp_path: Path) -> None:
-    """SIGTERM to `goalbank reproduce --workers 2` unwinds as Ctrl-C does: no worker outlives it."""
+@pytest.mark.parametrize("sigint", ["default", "ignored"])  # "ignored": a shell script's background job (`cmd &`)
+def test_stopping_the_command_stops_its_other_workers(tmp_path: Path, sigint: str) -> None:
+    """SIGTERM to `goalbank reproduce --workers 2` unwinds as Ctrl-C does: no worker outlives it,
+    also where the command was started with SIGINT ignored."""
     import signal
     import time
 
     out = tmp_path / "report"
     env = dict(os.environ, COLUMNS="200", NO_COLOR="1")
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint == "ignored" else None
     parent = subprocess.Popen([sys.executable, "-m", "goalbank.cli.app", "reproduce", "--quick", "--workers", "2",
-                               "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)  # fmt: skip
+                               "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+                              preexec_fn=ignore)  # fmt: skip
 
     def workers() -> list[int]:
         pids = []
@@ -284,10 +289,15 @@ def test_stopping_the_command_stops_its_other_workers(tmp_path: Path) -> None:
         return pids
 
     log, deadline = out / "workers" / "worker-2.log", time.time() + 120
-    while not (log.exists() and log.stat().st_size) and time.time() < deadline:  # the worker is at work
-        time.sleep(0.2)
-    assert workers(), "the second worker never started"
-    parent.send_signal(signal.SIGTERM)
-    parent.communicate(timeout=120)
-    assert parent.returncode != 0
-    assert not workers()
+    try:
+        while not (log.exists() and log.stat().st_size) and time.time() < deadline:  # the worker is at work
+            time.sleep(0.2)
+        assert workers(), "the second worker never started"
+        parent.send_signal(signal.SIGTERM)
+        parent.communicate(timeout=120)
+        assert parent.returncode != 0
+        assert not workers()
+    finally:  # a failure leaves nothing running
+        for pid in [parent.pid, *workers()]:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
