@@ -180,7 +180,7 @@ def test_a_report_never_mixes_in_results_of_another_budget(tmp_path: Path) -> No
     done = reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)
     stored = json.loads((tmp_path / "results.json").read_text())
     assert stored["protocol"] == CellStore(tmp_path, {"config": quick_config().to_dict(), "schema": CELL_SCHEMA}).protocol
-    assert done["results"] == {"gain_table": {"rows": [], "verdicts": []}}
+    assert done["results"] == {"gain_table": {"rows": [], "verdicts": [], "compute_s": 0.0}}
     assert "dpo_vs_bc" not in stored["experiments"]  # the other budget's result was dropped, not kept
 
 
@@ -199,7 +199,7 @@ def test_a_partial_report_names_what_has_not_run_and_sums_every_session_s_comput
     reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)
     reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)  # resumed: the same cells count once
     report = (tmp_path / "report.md").read_text()
-    assert "summed over 2 runs" in report and "1.5 core-hours" in report
+    assert "summed over 2 runs" in report and "1.5 core-hours (per experiment" in report and "gain_table 1.5" in report
     not_run = re.search(r"\*\*Not run yet:\*\* (.*)\. Their claims", report).group(1)
     assert "`gain_table`" not in not_run and "`dpo_vs_bc`" in not_run and "`multitask`" in not_run
 

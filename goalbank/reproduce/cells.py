@@ -52,6 +52,7 @@ class CellStore:
         self.root = root
         self.protocol = stable_digest(protocol)
         self.computed: list[str] = []  # keys computed by this process (the rest were read back)
+        self.used: set[Path] = set()  # every cell got since the last `track()`
 
     def path(self, *key: Any) -> Path:
         name = "-".join(str(k).replace("/", "_").replace(" ", "_") for k in key)
@@ -59,6 +60,7 @@ class CellStore:
 
     def get(self, key: tuple[Any, ...], compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
         path = self.path(*key)
+        self.used.add(path)
         if path.exists():
             return read_json(path)
         with claimed(path.with_suffix(".lock")):
@@ -67,12 +69,16 @@ class CellStore:
                 self.computed.append(path.stem)
         return read_json(path)  # the same types on every path (lists, not arrays)
 
-    def compute(self) -> tuple[int, float]:
-        """How many finished runs record their time, and their seconds summed: the run's cost
-        over every session that resumed it (a report's per-experiment wall time is only the last
-        session's)."""
-        timed = [s for f in sorted((self.root / self.protocol).glob("*.json"))
-                 if (s := read_json(f).get("seconds")) is not None]  # fmt: skip
+    def track(self) -> None:
+        """Start a new record of the cells got (one experiment's)."""
+        self.used = set()
+
+    def compute(self, paths: set[Path] | None = None) -> tuple[int, float]:
+        """How many finished runs (of `paths`, default all) record their time, and their seconds
+        summed: what they cost over every session that resumed the folder (a report's wall time
+        per experiment is only its last attempt's, where read-back runs cost nothing)."""
+        files = sorted(paths) if paths is not None else sorted((self.root / self.protocol).glob("*.json"))
+        timed = [s for f in files if f.exists() and (s := read_json(f).get("seconds")) is not None]
         return len(timed), float(sum(timed))
 
 

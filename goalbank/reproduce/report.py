@@ -26,7 +26,7 @@ from goalbank.reproduce.runs import CELL_SCHEMA, Runner
 
 
 def header(cfg: ReproduceConfig, seconds: dict[str, float], compute: tuple[int, float] | None = None,
-           pending: list[str] | None = None) -> list[str]:
+           pending: list[str] | None = None, by_experiment: dict[str, float] | None = None) -> list[str]:
     """The protocol, the time spent, and which experiments have no result yet."""
     c = cfg
     return [
@@ -37,10 +37,13 @@ def header(cfg: ReproduceConfig, seconds: dict[str, float], compute: tuple[int, 
         f"validation seeds, hyperparameters chosen on {c.sweep_episodes} further validation seeds, and "
         f"{c.eval_episodes} paired evaluation seeds per split for every reported number (± is the 95% CI "
         f"half-width; differences are paired, with 95% CIs). Tuning seeds: {', '.join(map(str, c.seeds))}.", "",
-        "Wall time per experiment (cells read back from an earlier run cost nothing): "
+        "Wall time of each experiment's last attempt (runs read back from `cells/` cost nothing): "
         + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".", "",
         *([f"Compute in the finished runs (each run's own `seconds`, summed over {compute[0]} runs in `cells/`, "
-           f"across every session that resumed this folder): {compute[1] / 3600:.1f} core-hours.", ""] if compute else []),
+           f"across every session that resumed this folder): {compute[1] / 3600:.1f} core-hours"
+           + (" (per experiment, a run shared with another counted in each: "
+              + ", ".join(f"{k} {v / 3600:.1f}" for k, v in by_experiment.items()) + ")" if by_experiment else "")
+           + ".", ""] if compute else []),
         *([f"**Not run yet:** {', '.join(f'`{n}`' for n in pending)}. Their claims have no verdict here.", ""]
           if pending else []),
     ]  # fmt: skip
@@ -48,7 +51,8 @@ def header(cfg: ReproduceConfig, seconds: dict[str, float], compute: tuple[int, 
 
 def write_report(out: Path, cfg: ReproduceConfig, results: dict[str, Any], experiments: dict[str, Experiment],
                  seconds: dict[str, float], compute: tuple[int, float] | None = None) -> None:
-    lines = header(cfg, seconds, compute, [n for n in experiments if n not in results])
+    by_experiment = {k: r["compute_s"] for k, r in results.items() if "compute_s" in r}
+    lines = header(cfg, seconds, compute, [n for n in experiments if n not in results], by_experiment)
     verdicts = [v for r in results.values() for v in r.get("verdicts", [])]
     if verdicts:
         lines += ["## The paper's claims", ""] + [f"- **{v['label']}**: {v['claim']} ({v['wins']} better, "
@@ -97,7 +101,9 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
             t0 = time.perf_counter()
             try:
                 with claimed(out / "workers" / f"{exp.name}.lock"):
+                    cells.track()
                     result = exp.run(runner, cells)
+                    result = {**result, "compute_s": cells.compute(cells.used)[1]}
             except CellBusy as e:  # another worker holds it or one of its cells: do other work, come back
                 if exp.name not in deferred:
                     log(f"{exp.name}: {e}; coming back to it after the others")
