@@ -55,7 +55,7 @@ def write_report(out: Path, cfg: ReproduceConfig, results: dict[str, Any], exper
     lines = header(cfg, seconds, compute, [n for n in experiments if n not in results], by_experiment)
     verdicts = [v for r in results.values() for v in r.get("verdicts", [])]
     if verdicts:
-        lines += ["## The paper's claims", ""] + [f"- **{v['label']}**: {v['claim']} ({v['wins']} better, "
+        lines += ["## The claims: the paper's, and goalbank's own where marked", ""] + [f"- **{v['label']}**: {v['claim']} ({v['wins']} better, "
                                                   f"{v['ties']} within noise, {v['losses']} worse)" for v in verdicts] + [""]  # fmt: skip
     for name, result in results.items():
         exp = experiments[name]

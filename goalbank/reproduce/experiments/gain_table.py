@@ -18,18 +18,21 @@ from goalbank.reproduce.tables import diff, diff_text, relative, score, table, v
 
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
-    rows, diffs = [], []
+    rows, diffs, no_room = [], [], []
     for task in (*runner.cfg.tasks, *runner.cfg.no_room_tasks):
         canonical = runner.canonical_cell(cells, task)
         for seed in runner.cfg.seeds:
             r = runner.goal_cell(cells, task, seed)
             rows.append({"task": task, "seed": seed, "prompt": r["prompt"], "stages": r["stages"],
                          "canonical": canonical, "room": task in runner.cfg.tasks, "seconds": r["seconds"]})  # fmt: skip
-            if task in runner.cfg.tasks:
-                final = final_stage(r)
-                diffs += [diff(final[s], r["stages"]["prompt"][s]) for s in final]
-    return {"rows": rows, "verdicts": [verdict("PGT beats the prompt (tasks with room, every seed and split)",
-                                               diffs).to_dict()]}  # fmt: skip
+            final = final_stage(r)
+            (diffs if task in runner.cfg.tasks else no_room).extend(diff(final[s], r["stages"]["prompt"][s]) for s in final)
+    # the second is goalbank's own promise, not the paper's: tuning a task with nothing to gain must not hurt it
+    return {"rows": rows, "verdicts": [
+        verdict("PGT beats the prompt (tasks with room, every seed and split)", diffs).to_dict(),
+        verdict("(goalbank's, not the paper's) PGT never does significantly worse than the prompt on a task "
+                "without room", no_room, kind="matches").to_dict(),
+    ]}  # fmt: skip
 
 
 def render(result: dict[str, Any]) -> list[str]:
