@@ -28,6 +28,10 @@ def save(fig, path: Path) -> Path:
     return path
 
 
+#: panels per row of a figure
+PANELS_PER_ROW = 4
+
+
 def _err(values: Sequence[Sequence[float]]) -> tuple[list[float], list[list[float]]]:
     ests = [mean_ci(arr(v)) for v in values]
     return [e.mean for e in ests], [[max(0.0, e.mean - e.lo) for e in ests], [max(0.0, e.hi - e.mean) for e in ests]]
@@ -35,10 +39,15 @@ def _err(values: Sequence[Sequence[float]]) -> tuple[list[float], list[list[floa
 
 def curves(panels: dict[str, dict[str, list[Sequence[float]]]], lines: dict[str, dict[str, float]],
            xlabels: Sequence[str], path: Path, ylabel: str = "success") -> Path:
-    """One panel per key; each curve a list of per-episode arrays (one per x); dotted lines."""
+    """One panel per key, at most `PANELS_PER_ROW` to a row (a row of 12 is unreadable); each
+    curve a list of per-episode arrays (one per x); dotted lines."""
     plt = pyplot()
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
-    for ax, (title, series) in zip(axes[0], panels.items(), strict=True):
+    cols = min(PANELS_PER_ROW, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax, (title, series) in zip(axes.flat, panels.items(), strict=False):
         for name, points in series.items():
             m, e = _err(points)
             ax.errorbar(range(len(m)), m, yerr=e, marker="o", capsize=2, label=name)
