@@ -102,7 +102,7 @@ RolloutsOption = Annotated[int | None, typer.Option(help="Rollouts per iteration
 PairsOption = Annotated[int | None, typer.Option("--pairs", "-S", help="Pairs per iteration (S).")]
 PairModeOption = Annotated[
         str | None,
-        typer.Option(help="How pairs are formed: success (sample among successes) | top_bottom (paper)."),
+        typer.Option(help="How pairs are formed: success (sample among successes) | top_bottom (paper) | all_successes (every success, for --loss bc)."),
     ]
 LossOption = Annotated[str | None, typer.Option(help="dpo | ipo | slic | bc.")]
 BetaOption = Annotated[float | None, typer.Option(help="Preference strength (paper 0.6).")]

@@ -4,7 +4,8 @@
 preference loss and its hyperparameters. Both validate on construction and say how to fix a
 bad value. Two names are easy to confuse and are kept apart on purpose:
 
-* `pair_mode`: how preference pairs are formed from ranked rollouts ("success", "top_bottom");
+* `pair_mode`: how preference pairs are formed from ranked rollouts ("success", "top_bottom",
+  "all_successes");
 * `checkpoint_select`: how the goal kept from one optimisation is chosen ("heldout_loss",
   "validation").
 """
@@ -20,7 +21,7 @@ from goalbank.errors import GoalbankError
 
 LossName = Literal["dpo", "ipo", "slic", "bc"]
 LOSS_NAMES: tuple[str, ...] = ("dpo", "ipo", "slic", "bc")
-PAIR_MODES: tuple[str, ...] = ("success", "top_bottom")
+PAIR_MODES: tuple[str, ...] = ("success", "top_bottom", "all_successes")
 CHECKPOINT_SELECTS: tuple[str, ...] = ("heldout_loss", "validation")
 POOL_KINDS: tuple[str, ...] = ("process", "ray")
 STOP_RULES: tuple[str, ...] = ("significance", "fixed")
@@ -115,7 +116,7 @@ class TuneConfig:
     min_winners: int = 0  # collect blocks of N until this many successes...
     max_iteration_rollouts: int = 2000  # ...or this many rollouts in the iteration
     pairs: int = 50  # S
-    pair_mode: str = "success"  # "success" (winners sampled among successes) | "top_bottom" (paper)
+    pair_mode: str = "success"  # "success" (winners sampled among successes) | "top_bottom" (paper) | "all_successes" (BC's data)
     loss: str = "dpo"  # dpo | ipo | slic | bc
     beta: float = 0.6
     ipo_tau: float | None = None

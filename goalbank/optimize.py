@@ -251,4 +251,4 @@ def tune_offline(
     return optimize_goal(adapter, trajectories, pairs, g_ref, cfg, progress=progress)
 
 
-__all__ = ["STOP_REASONS", "OptimizeResult", "PairLogps", "optimize", "optimize_goal", "tune_offline"]
+__all__ = ["STOP_REASONS", "OptimizeResult", "PairLogps", "optimize", "optimize_goal", "split_pairs", "tune_offline"]

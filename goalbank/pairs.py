@@ -4,6 +4,7 @@ Trajectories are integer indices into the rollout set. Three sources of preferen
 - `select_top_bottom`: the paper's best-S versus worst-S by return;
 - `select_success`: winners drawn at random among successes, losers among failures. With binary success
   the "best" episodes are just the easiest seeds (pitfall 4), and random winners were what helped;
+- `select_all_successes`: every success against a failure, the data of BC on positives;
 - `load_labelled_pairs`: human labels from a JSONL or CSV file.
 Ties are broken at random but deterministically per seed, and a set with nothing to prefer fails loudly
 with `NoPreferenceSignalError` instead of training on noise (pitfall 5).
@@ -243,6 +244,26 @@ def select_success(successes: Sequence[bool], s: int, seed: int) -> Pairs:
         mode="success",
         n_candidates_chosen=int(succ.size),
         n_candidates_rejected=int(fail.size),
+    )
+
+
+def select_all_successes(successes: Sequence[bool], seed: int) -> Pairs:
+    """Every success as a winner, each against one failure (drawn without replacement while
+    they last, seeded): "BC on positives" trains on all the positives of its rollouts, not only
+    the S winners a preference loss pairs, so an equal-data comparison does not starve it."""
+    base = select_success(successes, 1, seed)  # validates the flags and the signal
+    flags = [bool(v) for v in successes]
+    succ = np.array([i for i, f in enumerate(flags) if f], dtype=np.int64)
+    fail = np.array([i for i, f in enumerate(flags) if not f], dtype=np.int64)
+    rng = np.random.default_rng(seed)
+    winners = rng.permutation(succ)
+    losers = rng.permutation(fail)
+    return Pairs(
+        chosen=tuple(int(i) for i in winners),
+        rejected=tuple(int(losers[j % fail.size]) for j in range(winners.size)),
+        mode="all_successes",
+        n_candidates_chosen=base.n_candidates_chosen,
+        n_candidates_rejected=base.n_candidates_rejected,
     )
 
 

@@ -25,7 +25,7 @@ from goalbank.config import TuneConfig
 from goalbank.errors import MissingDependencyError
 from goalbank.evaluate import SplitResult, evaluate_goal
 from goalbank.optimize import OptimizeResult, PairLogps, optimize
-from goalbank.pairs import Pairs, load_labelled_pairs, select_success, select_top_bottom
+from goalbank.pairs import Pairs, load_labelled_pairs, select_all_successes, select_success, select_top_bottom
 from goalbank.pools.run_pools import leased_pool
 from goalbank.progress import bar
 from goalbank.protocol import PolicyAdapter, Trajectory
@@ -143,6 +143,8 @@ class RankedPairs:
     def pairs(self, trajectories: list[Trajectory], seed: int) -> Pairs:
         if self.mode == "success":
             return select_success([t.success for t in trajectories], self.count, seed=seed)
+        if self.mode == "all_successes":
+            return select_all_successes([t.success for t in trajectories], seed=seed)
         return select_top_bottom([t.ret for t in trajectories], self.count, seed=seed)
 
 

@@ -279,3 +279,25 @@ def test_labelled_duplicate_ids_in_rollout_set(tmp_path: Path) -> None:
     f.write_text("chosen,rejected\nep_a,ep_b\n")
     with pytest.raises(GoalbankError, match="appears twice"):
         load_labelled_pairs(f, ["ep_a", "ep_b", "ep_a"])
+
+
+def test_all_successes_makes_every_success_a_winner_once_against_failures() -> None:
+    from goalbank.pairs import select_all_successes
+
+    flags = [True, False, True, True, False, False, True, False, False, False]
+    pairs = select_all_successes(flags, seed=3)
+    assert sorted(pairs.chosen) == [0, 2, 3, 6]  # every success, once (select_success(S=2) would take 2)
+    assert all(not flags[r] for r in pairs.rejected) and len(set(pairs.rejected)) == 4  # distinct while they last
+    assert pairs.mode == "all_successes" and (pairs.n_candidates_chosen, pairs.n_candidates_rejected) == (4, 6)
+    assert select_all_successes(flags, seed=3) == pairs  # seeded
+    more = select_all_successes([True] * 5 + [False] * 2, seed=0)
+    assert sorted(more.chosen) == [0, 1, 2, 3, 4] and set(more.rejected) == {5, 6}  # failures reused when fewer
+
+
+@pytest.mark.parametrize("flags", [[False, False], [True, True]])
+def test_all_successes_without_a_success_or_a_failure_has_no_signal(flags: list[bool]) -> None:
+    from goalbank.errors import NoPreferenceSignalError
+    from goalbank.pairs import select_all_successes
+
+    with pytest.raises(NoPreferenceSignalError):
+        select_all_successes(flags, seed=0)

@@ -46,7 +46,7 @@ def test_reproduce_quick_on_two_workers_writes_the_whole_report_and_a_rerun_redo
     assert config["config"]["quick"] is True and config["goalbank"] and "reproduce --quick" in config["command"]
     labels = {v["label"] for r in results.values() for v in r["verdicts"]}
     assert labels <= {"reproduced", "not reproduced", "mixed"} and labels
-    assert "95% CI" in report and "## The paper's claims" in report
+    assert "95% CI" in report and "## The claims: the paper's" in report and "mean difference" in report
     again = reproduce_cli("--quick", "--out", str(out))
     assert again.returncode == 0, again.stderr[-3000:]
     assert "(0 runs computed" in again.stdout
@@ -301,3 +301,36 @@ def test_stopping_the_command_stops_its_other_workers(tmp_path: Path, sigint: st
         for pid in [parent.pid, *workers()]:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_every_loss_sweeps_its_learning_rate_then_its_own_parameter_at_the_chosen_rate() -> None:
+    """The ablation's two-step sweep: 3 rates at the middle point, then 3 points at the best rate
+    (5 distinct runs), each choice by the sweep score alone."""
+    from goalbank.reproduce.config import ReproduceConfig
+    from goalbank.reproduce.experiments.loss_ablation import sweep
+
+    calls: list[tuple[float, float]] = []
+
+    class FakeRunner:
+        cfg = ReproduceConfig()
+
+        def goal_cell(self, cells, task, seed, loss, iterations, lr, ipo_tau):
+            assert loss == "ipo" and iterations == 1
+            calls.append((lr, ipo_tau))
+            score = {1e-3: 0.2, 3e-3: 0.1, 1e-2: 0.3}[lr] + {0.05: 0.0, 0.3: 0.01, 1.0: 0.05}[ipo_tau]
+            return {"lr": lr, "sweep_score": score, "stages": {"prompt": {"id": [0.0]}, "iter1": {"id": [float(lr)]}}}
+
+    points = [{"ipo_tau": t} for t in (0.05, 0.3, 1.0)]
+    out = sweep(FakeRunner(), None, "t", 0, "ipo", points)
+    assert calls[:3] == [(1e-3, 0.3), (3e-3, 0.3), (1e-2, 0.3)]  # the rate at the middle point
+    assert calls[3:] == [(1e-2, 0.05), (1e-2, 0.3), (1e-2, 1.0)] and len(set(calls)) == 5  # then the point at 1e-2
+    assert out["chosen"] == {"lr": 1e-2, "ipo_tau": 1.0} and out["final"] == {"id": [1e-2]}
+    assert [lr for lr, _ in out["lr_sweep"]] == [1e-3, 3e-3, 1e-2] and out["lr_sweep_at"] == {"ipo_tau": 0.3}
+
+
+def test_a_verdict_pools_its_cells_differences() -> None:
+    cells = [{"mean": 0.1, "lo": 0.0, "hi": 0.2}, {"mean": -0.1, "lo": -0.2, "hi": 0.0}]
+    p = verdict("claim", cells, kind="matches").pooled
+    assert p["mean"] == pytest.approx(0.0) and p["cells"] == 2
+    assert p["hi"] - p["lo"] == pytest.approx(0.2 * 2**0.5 / 2, rel=1e-6)  # each CI's SE, combined, over 2
+    assert verdict("claim", []).pooled is None

@@ -4,9 +4,9 @@ task's preference data at once, each task with its own prompt goal.
 Each iteration collects every task's rollouts with the current policy (the shared protocol,
 PGT's salt), pairs them per task, and minimises the sum of the per-task losses: the first task's
 through the optimiser's own pairs, the others' as the trainable's penalty (the same machinery
-ER uses, with every pair and weight T - 1, so the loss is Σ_k L_k; the first task holds out
-its usual share of pairs for the held-out loss, the others train on all of theirs). Checkpoints are selected and
-gated on the validation seeds of every task together (`MultiTaskValidationScores`).
+ER uses, with weight T - 1, so the loss is Σ_k L_k). Every task holds out PGT's share of its
+pairs, as PGT does; the first task's held-out pairs give the held-out loss. Checkpoints are
+selected and gated on the validation seeds of every task together (`MultiTaskValidationScores`).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from goalbank.baselines.continual_regularizers import RegularizedWeightsTrainabl
 from goalbank.config import TuneConfig
 from goalbank.errors import NoPreferenceSignalError
 from goalbank.evaluate import evaluate_goal
+from goalbank.optimize import split_pairs
 from goalbank.protocol import PolicyAdapter
 from goalbank.stages import (
     RankedPairs,
@@ -74,8 +75,9 @@ def multitask_iteration(adapter: PolicyAdapter, specs: Sequence[TaskSpec], goals
         raise NoPreferenceSignalError(f"no task gave a preference signal in iteration {iteration}")
     first, *others = data
     ctx, collected, pairs = data[first]
-    # the other tasks' paired episodes only (every pair), each with its own goal
-    memory = [remember(adapter, goals[t], data[t][1].trajectories, data[t][2], "er", ctx.cfg, keep=10**9) for t in others]
+    # the other tasks' training pairs (each holds out the share PGT holds out), each with its own goal
+    memory = [remember(adapter, goals[t], data[t][1].trajectories, split_pairs(data[t][2], data[t][0].cfg)[0], "er",
+                       ctx.cfg, keep=10**9) for t in others]  # fmt: skip
     trainable = RegularizedWeightsTrainable(adapter, goals[first], "er", float(len(others)), [m for m in memory if m],
                                             ctx.cfg)  # fmt: skip
     val = MultiTaskValidationScores(ctx, specs=list(specs), goals=goals)
@@ -86,7 +88,8 @@ def multitask_iteration(adapter: PolicyAdapter, specs: Sequence[TaskSpec], goals
         raise
     trainable.finish(verdict.candidate)
     return {"outcome": verdict.outcome, "optimize": opt.summary(), "skipped": skipped,
-            "pairs": {t: len(d[2]) for t, d in data.items()}}
+            "pairs": {t: len(d[2]) for t, d in data.items()},
+            "n_rollouts": {t: len(d[1].trajectories) for t, d in data.items()}}
 
 
 __all__ = ["MultiTaskValidationScores", "multitask_iteration"]

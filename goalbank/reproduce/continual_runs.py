@@ -20,7 +20,7 @@ from goalbank.errors import NoPreferenceSignalError
 from goalbank.fileio import stable_digest
 from goalbank.protocol import PolicyAdapter
 from goalbank.reproduce.cells import CellStore
-from goalbank.reproduce.runs import Runner
+from goalbank.reproduce.runs import Runner, iteration_record
 from goalbank.tasks import TaskSpec
 
 
@@ -43,16 +43,22 @@ def pgt_sequence(runner: Runner, seed: int, lr: float | None) -> dict[str, Any]:
     specs = [runner.spec(t) for t in runner.cfg.continual_tasks]
     adapter = runner.adapter(specs[0])
     goals = {s.name: adapter.initial_goal(s.prompt) for s in specs}
-    rows, t0 = [], time.perf_counter()
+    rows, notes, stages, t0 = [], [], [], time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         bank = GoalBank(Path(tmp) / "bank")
         for spec in specs:
             over = {"iterations": runner.cfg.continual_iterations, **({"lr": lr} if lr is not None else {})}
-            tune(spec, adapter, bank, runner.tune_config(spec, seed, **over), progress=runner.progress,
-                 log=lambda _m: None)  # fmt: skip
-            goals[spec.name] = bank.get(f"{spec.name}:v{max(bank.versions(spec.name))}").goal  # read back
+            try:
+                report = tune(spec, adapter, bank, runner.tune_config(spec, seed, **over), progress=runner.progress,
+                              log=lambda _m: None)  # fmt: skip
+            except NoPreferenceSignalError as e:  # as the weight methods do: this task keeps its prompt
+                notes.append(f"{spec.name}: {e.message}")
+            else:
+                goals[spec.name] = bank.get(f"{spec.name}:v{max(bank.versions(spec.name))}").goal  # read back
+                stages += [iteration_record(it) for it in report.iterations]
+                notes += [f"{spec.name} iteration {it.get('iteration')}: {it.get('outcome')}" for it in report.iterations]
             rows.append(_row(runner, adapter, specs, goals, "(PGT)"))
-    return _finish(runner, adapter, specs, goals, rows, t0, method="pgt", lr=lr)
+    return _finish(runner, adapter, specs, goals, rows, t0, method="pgt", lr=lr, notes=notes, iterations=stages)
 
 
 def weights_sequence(runner: Runner, seed: int, method: str, lr: float, strength: float) -> dict[str, Any]:
@@ -60,7 +66,7 @@ def weights_sequence(runner: Runner, seed: int, method: str, lr: float, strength
     adapter = runner.adapter(specs[0])  # one policy, trained task after task
     goals = {s.name: adapter.initial_goal(s.prompt).detach() for s in specs}
     memory: list[TaskMemory] = []
-    rows, notes, t0 = [], [], time.perf_counter()
+    rows, notes, stages, t0 = [], [], [], time.perf_counter()
     for spec in specs:
         cfg = runner.tune_config(spec, seed, iterations=runner.cfg.continual_iterations)
         used, data = 0, None
@@ -73,10 +79,12 @@ def weights_sequence(runner: Runner, seed: int, method: str, lr: float, strength
                 break
             used, data = used + info["n_rollouts"], info["data"]
             notes.append(f"{spec.name} iteration {it}: {info['outcome']}")
+            stages.append(iteration_record(info))
         if data is not None and (mem := remember(adapter, goals[spec.name], *data, method, cfg)) is not None:
             memory.append(mem)
         rows.append(_row(runner, adapter, specs, goals, f"({method})"))
-    return _finish(runner, adapter, specs, goals, rows, t0, method=method, lr=lr, strength=strength, notes=notes)
+    return _finish(runner, adapter, specs, goals, rows, t0, method=method, lr=lr, strength=strength, notes=notes,
+                   iterations=stages)
 
 
 def pgt_cell(runner: Runner, cells: CellStore, seed: int, lr: float | None) -> dict[str, Any]:

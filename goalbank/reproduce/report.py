@@ -55,14 +55,24 @@ def write_report(out: Path, cfg: ReproduceConfig, results: dict[str, Any], exper
     lines = header(cfg, seconds, compute, [n for n in experiments if n not in results], by_experiment)
     verdicts = [v for r in results.values() for v in r.get("verdicts", [])]
     if verdicts:
-        lines += ["## The claims: the paper's, and goalbank's own where marked", ""] + [f"- **{v['label']}**: {v['claim']} ({v['wins']} better, "
-                                                  f"{v['ties']} within noise, {v['losses']} worse)" for v in verdicts] + [""]  # fmt: skip
+        lines += ["## The claims: the paper's, and goalbank's own where marked", "",
+                  "Each verdict counts the cells (task, seed, split) significantly better, within noise and significantly "
+                  "worse (paired 95% CIs), and gives the mean of their differences with a 95% CI that treats the "
+                  "cells as independent (the tuning seeds share their training and evaluation seeds, so it is too "
+                  "narrow).", ""]
+        lines += [verdict_line(v) for v in verdicts] + [""]
     for name, result in results.items():
         exp = experiments[name]
         lines += [f"## {exp.title} (`{name}`)", "", f"Claim: {exp.claim}.", "", *exp.render(result), ""]
         if (out / f"{name}.png").exists():
             lines += [f"![{name}]({name}.png)", ""]
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
+
+
+def verdict_line(v: dict[str, Any]) -> str:
+    p = v.get("pooled")
+    pooled = f"; mean difference {p['mean']:+.3f} [{p['lo']:+.3f}, {p['hi']:+.3f}] over {p['cells']} cells" if p else ""
+    return f"- **{v['label']}**: {v['claim']} ({v['wins']} better, {v['ties']} within noise, {v['losses']} worse{pooled})"
 
 
 def merged(out: Path, protocol: str, results: dict[str, Any], seconds: dict[str, float], name: str,

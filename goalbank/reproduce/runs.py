@@ -151,7 +151,8 @@ class Runner:
     def weights_cell(self, cells: CellStore, task: str, seed: int, method: str, lr: float, **over: Any) -> dict[str, Any]:
         spec = self.spec(task)
         cfg = self.tune_config(spec, seed, **over)
-        key = ("weights", task, seed, method, lr, stable_digest([cfg.to_dict(), self.identity(spec)]))
+        rank = PEFT_RANKS.get(method)  # a changed adapter rank must never read an old cell
+        key = ("weights", task, seed, method, lr, stable_digest([cfg.to_dict(), self.identity(spec), rank]))
         return cells.get(key, lambda: self.weights_run(spec, cfg, method, lr))
 
     def weights_run(self, spec: TaskSpec, cfg: TuneConfig, method: str, lr: float) -> dict[str, Any]:
@@ -164,7 +165,7 @@ class Runner:
         if method != "full":
             params = inject(adapter, method, PEFT_RANKS[method])
             factory, trainable_count = peft_trainable_factory(params), sum(p.numel() for p in params)
-        used, outcomes, done = 0, [], 0
+        used, outcomes, done, data = 0, [], 0, []
         for it in range(1, cfg.iterations + 1):
             try:
                 info = finetune_stage(adapter, spec, goal, cfg, lr, it, self.progress, seed_offset=used,
@@ -174,15 +175,22 @@ class Runner:
                 break
             used, done = used + info["n_rollouts"], it
             outcomes.append(info["outcome"])
+            data.append(iteration_record(info))
         # only the final policy is scored: every table compares final results, and the prompt's
         # row is the PGT run's on the same seeds (the untouched policy with the same goal)
         stage = f"iter{done}" if done else "prompt"
         stages = {stage: self.evaluate(adapter, spec, goal, f"{method} {stage}")}
         return {
             "task": spec.name, "seed": cfg.seed, "method": method, "lr": lr, "trainable_parameters": trainable_count,
-            "stages": stages, "outcomes": outcomes, "sweep_score": self.sweep_score(adapter, spec, goal),
-            "seconds": round(time.perf_counter() - t0, 1),
+            "stages": stages, "outcomes": outcomes, "n_rollouts": [d["n_rollouts"] for d in data], "iterations": data,
+            "sweep_score": self.sweep_score(adapter, spec, goal), "seconds": round(time.perf_counter() - t0, 1),
         }  # fmt: skip
+
+
+def iteration_record(info: dict[str, Any]) -> dict[str, Any]:
+    """What a weight method's iteration used and did, kept in its cell so the data each method
+    saw can be audited (rollouts, successes, pairs) and a penalty's scale read off its loss."""
+    return {k: info[k] for k in ("n_rollouts", "n_success", "pairs", "outcome", "optimize") if k in info}
 
 
 def final_stage(run: dict[str, Any]) -> dict[str, list[float]]:
@@ -196,4 +204,4 @@ def best_of_sweep(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return max(runs, key=lambda r: r["sweep_score"])
 
 
-__all__ = ["CELL_SCHEMA", "PEFT_RANKS", "WEIGHT_METHODS", "Runner", "best_of_sweep", "final_stage"]
+__all__ = ["CELL_SCHEMA", "PEFT_RANKS", "WEIGHT_METHODS", "Runner", "best_of_sweep", "final_stage", "iteration_record"]

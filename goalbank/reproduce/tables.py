@@ -51,6 +51,7 @@ class Verdict:
     ties: int
     losses: int
     kind: str = "beats"  # "beats": significantly better; "matches": never significantly worse
+    pooled: dict[str, float] | None = None  # the mean of the cells' differences, with a 95% CI
 
     @property
     def label(self) -> str:
@@ -68,12 +69,25 @@ class Verdict:
 
     def to_dict(self) -> dict[str, Any]:
         return {"claim": self.claim, "label": self.label, "kind": self.kind, "wins": self.wins, "ties": self.ties,
-                "losses": self.losses}  # fmt: skip
+                "losses": self.losses, "pooled": self.pooled}  # fmt: skip
+
+
+def pooled(diffs: Sequence[dict[str, Any]]) -> dict[str, float] | None:
+    """The mean of the cells' paired differences, its CI from theirs as if the cells were
+    independent: one number beside the per-cell count, which with many cells finds a "worse"
+    cell by chance (36 two-sided tests at 5% do so more often than not) and which, with
+    underpowered cells, calls a real gap "within noise"."""
+    if not diffs:
+        return None
+    k = len(diffs)
+    mean = sum(d["mean"] for d in diffs) / k
+    se = sum(((d["hi"] - d["lo"]) / 3.92) ** 2 for d in diffs) ** 0.5 / k
+    return {"mean": mean, "lo": mean - 1.96 * se, "hi": mean + 1.96 * se, "cells": k}
 
 
 def verdict(claim: str, diffs: Sequence[dict[str, Any]], kind: str = "beats") -> Verdict:
     signs = [sign(d) for d in diffs]
-    return Verdict(claim, signs.count(1), signs.count(0), signs.count(-1), kind)
+    return Verdict(claim, signs.count(1), signs.count(0), signs.count(-1), kind, pooled(diffs))
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
@@ -82,4 +96,4 @@ def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
     return out
 
 
-__all__ = ["Verdict", "arr", "diff", "diff_text", "relative", "score", "sign", "table", "verdict"]
+__all__ = ["Verdict", "arr", "diff", "diff_text", "pooled", "relative", "score", "sign", "table", "verdict"]

@@ -1,7 +1,9 @@
 """2. DPO against BC on positives at equal data: the same iterations, rollouts and protocol.
 
-Both tune the goal only. Each method's learning rate is chosen from the same grid by its final
-goal's success on fresh validation seeds (never the eval seeds); the sweep is reported.
+Both tune the goal only. BC trains on every success of the iteration's rollouts (the paper's
+"positive trajectories"), not only the S winners DPO pairs, so equal data never starves it. Each
+method's learning rate is chosen from the same grid by its final goal's success on fresh
+validation seeds (never the eval seeds); the sweep is reported.
 """
 
 from __future__ import annotations
@@ -17,13 +19,16 @@ from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
 LOSSES = ("dpo", "bc")
+#: each method's pairs: DPO's S winners against losers, BC every success (it ignores the losers)
+PAIR_MODE = {"dpo": None, "bc": "all_successes"}
 
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, diffs = [], []
     for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
-            by = {loss: goal_sweep(runner, cells, task, seed, loss) for loss in LOSSES}
+            by = {loss: goal_sweep(runner, cells, task, seed, loss, **({"pair_mode": PAIR_MODE[loss]} if PAIR_MODE[loss] else {}))
+                  for loss in LOSSES}  # fmt: skip
             dpo, bc = (final_stage(by[m]["chosen"]) for m in LOSSES)
             cell = {"task": task, "seed": seed, "prompt": by["dpo"]["chosen"]["stages"]["prompt"],
                     "dpo": dpo, "bc": bc, "sweep": {m: by[m]["sweep"] for m in LOSSES},

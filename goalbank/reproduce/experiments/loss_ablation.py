@@ -1,8 +1,11 @@
 """3. The loss ablation: DPO, IPO and SLiC-HF on the same data.
 
 One iteration from the prompt, so every loss sees exactly the same rollouts and pairs (same
-seeds, same g_ref). Each loss's own hyperparameter (DPO's β, IPO's τ, SLiC's margin δ) comes
-from a small grid chosen by the final goal's success on fresh validation seeds.
+seeds, same g_ref). Every loss gets the same two-step sweep, scored by the final goal's success
+on fresh validation seeds: the learning rate over the goal grid at the middle of the loss's own
+grid, then its own parameter (DPO's β, IPO's τ, SLiC's margin δ) at the chosen rate. The
+adapter's default learning rate was measured with DPO, so sweeping it keeps that from
+favouring DPO.
 """
 
 from __future__ import annotations
@@ -23,19 +26,31 @@ def grid(runner: Runner) -> dict[str, list[dict[str, Any]]]:
             "slic": [{"slic_delta": d} for d in c.slic_deltas]}  # fmt: skip
 
 
+def sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str,
+          points: list[dict[str, Any]]) -> dict[str, Any]:
+    """The learning rate at the middle point, then the point at the chosen rate (5 runs for 3 x 3)."""
+    def run(lr: float, point: dict[str, Any]) -> dict[str, Any]:
+        return runner.goal_cell(cells, task, seed, loss=loss, iterations=1, lr=lr, **point)
+
+    middle = points[len(points) // 2]
+    by_lr = [run(lr, middle) for lr in runner.cfg.goal_lrs]
+    lr = best_of_sweep(by_lr)["lr"]
+    by_point = [run(lr, p) for p in points]
+    chosen = best_of_sweep(by_point)
+    return {"final": final_stage(chosen), "prompt": chosen["stages"]["prompt"],
+            "chosen": {"lr": lr, **points[by_point.index(chosen)]},
+            "lr_sweep": [[r["lr"], r["sweep_score"]] for r in by_lr], "lr_sweep_at": middle,
+            "sweep": [[p, r["sweep_score"]] for p, r in zip(points, by_point, strict=True)]}  # fmt: skip
+
+
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, verdicts_in = [], {"ipo": [], "slic": []}
     for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
-            cell: dict[str, Any] = {"task": task, "seed": seed, "losses": {}}
-            for loss, points in grid(runner).items():
-                runs = [runner.goal_cell(cells, task, seed, loss=loss, iterations=1, **p) for p in points]
-                chosen = best_of_sweep(runs)
-                cell["prompt"] = chosen["stages"]["prompt"]
-                cell["losses"][loss] = {"final": final_stage(chosen), "chosen": points[runs.index(chosen)],
-                                        "sweep": [[p, r["sweep_score"]] for p, r in zip(points, runs, strict=True)]}  # fmt: skip
+            losses = {loss: sweep(runner, cells, task, seed, loss, points) for loss, points in grid(runner).items()}
+            cell: dict[str, Any] = {"task": task, "seed": seed, "prompt": losses["dpo"]["prompt"], "losses": losses}
             for loss in ("ipo", "slic"):  # "also work": a significant gain over the prompt
-                f = cell["losses"][loss]["final"]
+                f = losses[loss]["final"]
                 verdicts_in[loss] += [diff(f[s], cell["prompt"][s]) for s in f]
             rows.append(cell)
     return {"rows": rows, "verdicts": [verdict(f"{name.upper()} also improves on the prompt", d).to_dict()
@@ -52,14 +67,20 @@ def render(result: dict[str, Any]) -> list[str]:
             body.append([r["task"], r["seed"], split, score(r["prompt"][split]), *cells,
                          diff_text(diff(d["ipo"]["final"][split], d["dpo"]["final"][split])),
                          diff_text(diff(d["slic"]["final"][split], d["dpo"]["final"][split]))])  # fmt: skip
-    lines = ["After 1 iteration, on identical rollouts and pairs. Every loss uses the adapter's default learning rate,",
-             "which was measured with DPO; only each loss's own parameter is swept.", ""]
+    lines = ["After 1 iteration, on identical rollouts and pairs. Each loss's learning rate and own parameter come",
+             "from the same two-step sweep (the rate at the middle of its grid, then the parameter at that rate).", ""]
     lines += table(["task", "seed", "split", "prompt", "DPO", "IPO", "SLiC-HF", "IPO − DPO", "SLiC − DPO"], body)
     lines += ["", "Sweeps (final success on the sweep's validation seeds):", ""]
-    lines += table(["task", "seed", "loss", "setting → sweep score"],
-                   [[r["task"], r["seed"], loss, ", ".join(f"{next(iter(p.values())):g}: {s:.3f}" for p, s in v["sweep"])]
+    lines += table(["task", "seed", "loss", "lr → sweep score (at)", "setting → sweep score (at the chosen lr)"],
+                   [[r["task"], r["seed"], loss,
+                     ", ".join(f"{lr:g}: {s:.3f}" for lr, s in v["lr_sweep"]) + f" ({_point(v['lr_sweep_at'])})",
+                     ", ".join(f"{_point(p)}: {s:.3f}" for p, s in v["sweep"])]
                     for r in result["rows"] for loss, v in r["losses"].items()])  # fmt: skip
     return lines
+
+
+def _point(p: dict[str, Any]) -> str:
+    return ", ".join(f"{k} {v:g}" for k, v in p.items())
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:

@@ -33,16 +33,19 @@ def mtl_run(runner: Runner, seed: int, lr: float) -> dict[str, Any]:
     goals = {s.name: adapter.initial_goal(s.prompt).detach() for s in specs}
     cfgs = {s.name: runner.tune_config(s, seed) for s in specs}
     offsets = {s.name: 0 for s in specs}
-    t0, outcomes = time.perf_counter(), []
+    t0, outcomes, iterations = time.perf_counter(), [], []
     for it in range(1, runner.cfg.iterations + 1):
         try:
-            outcomes.append(multitask_iteration(adapter, specs, goals, cfgs, lr, it, offsets, runner.progress)["outcome"])
+            info = multitask_iteration(adapter, specs, goals, cfgs, lr, it, offsets, runner.progress)
         except NoPreferenceSignalError as e:
             outcomes.append(f"stopped: {e.message}")
             break
+        outcomes.append(info["outcome"])
+        iterations.append(info)  # rollouts, pairs and the optimisation per iteration: the data MTL saw
     final = {s.name: runner.evaluate(adapter, s, goals[s.name], f"MTL {s.name}") for s in specs}
     sweep = sum(runner.sweep_score(adapter, s, goals[s.name]) for s in specs) / len(specs)
-    return {"lr": lr, "final": final, "outcomes": outcomes, "sweep_score": sweep, "seconds": round(time.perf_counter() - t0, 1)}
+    return {"lr": lr, "final": final, "outcomes": outcomes, "iterations": iterations, "sweep_score": sweep,
+            "seconds": round(time.perf_counter() - t0, 1)}  # fmt: skip
 
 
 def mtl_cell(runner: Runner, cells: CellStore, seed: int, lr: float) -> dict[str, Any]:

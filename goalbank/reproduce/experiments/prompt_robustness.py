@@ -1,7 +1,8 @@
 """8. Robustness to the initial prompt: 5 prompts per task, each curve against the canonical phrase.
 
 The prompts were written before any was scored (goalbank.reproduce.config.ROBUSTNESS_PROMPTS).
-The paper's claim: whatever the initial prompt, the tuned goal ends above the best human prompt.
+The paper's claim: whatever the initial prompt, the tuned goal ends above the best human prompt;
+each result is also set against the canonical phrase, the yardstick the issue asks for.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
-    rows, vs_best = [], []
+    rows, vs_best, vs_canonical = [], [], []
     seed = runner.cfg.seeds[0]
     for task, prompts in runner.cfg.robustness.items():
         runs = [runner.goal_cell(cells, task, seed, prompt=p) for p in prompts]
@@ -29,10 +30,16 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
             final = final_stage(r)
             rows.append({"task": task, "seed": seed, "prompt": r["prompt"], "stages": r["stages"], "canonical": canonical,
                          "vs_best_prompt": {s: diff(final[s], best["stages"]["prompt"][s]) for s in final},
-                         "best_prompt": best["prompt"]})  # fmt: skip
+                         "best_prompt": best["prompt"],
+                         "vs_canonical": {s: diff(final[s], canonical[s]) for s in final if s in canonical}})  # fmt: skip
             vs_best += list(rows[-1]["vs_best_prompt"].values())
-    return {"rows": rows, "verdicts": [verdict("from every initial prompt, the tuned goal beats the best initial prompt "
-                                               "(chosen on validation seeds)", vs_best).to_dict()]}  # fmt: skip
+            vs_canonical += list(rows[-1]["vs_canonical"].values())
+    return {"rows": rows, "verdicts": [
+        verdict("from every initial prompt, the tuned goal beats the best initial prompt (chosen on validation seeds)",
+                vs_best).to_dict(),
+        verdict("from every initial prompt, the tuned goal reaches the canonical phrase (never significantly below it)",
+                vs_canonical, kind="matches").to_dict(),
+    ]}  # fmt: skip
 
 
 def render(result: dict[str, Any]) -> list[str]:
@@ -42,9 +49,10 @@ def render(result: dict[str, Any]) -> list[str]:
         for split in final:
             canon = r["canonical"].get(split)
             body.append([r["task"], f"\"{r['prompt']}\"", split, score(r["stages"]["prompt"][split]), score(final[split]),
-                         score(canon) if canon else "-", diff_text(r["vs_best_prompt"][split])])  # fmt: skip
+                         score(canon) if canon else "-", diff_text(r["vs_best_prompt"][split]),
+                         diff_text(r["vs_canonical"][split]) if split in r.get("vs_canonical", {}) else "-"])  # fmt: skip
     return table(["task", "initial prompt", "split", "prompt", "PGT final", "canonical",
-                  "PGT − best initial prompt"], body)  # fmt: skip
+                  "PGT − best initial prompt", "PGT − canonical"], body)  # fmt: skip
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:

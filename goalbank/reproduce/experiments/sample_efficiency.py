@@ -2,7 +2,9 @@
 against DPO's β at the default rollouts.
 
 Here each iteration collects exactly N rollouts (no extra blocks for rare winners), so the x axis
-is the data the loss saw. Every point is on the same eval seeds, so points are paired.
+is the pool the pairs are drawn from: the number of pairs S stays the task's (50), and a small N
+repeats winners and losers across pairs where a large one draws distinct ones. Every point is on
+the same eval seeds, so points are paired.
 """
 
 from __future__ import annotations
@@ -41,7 +43,9 @@ def render(result: dict[str, Any]) -> list[str]:
     body = [[r["task"], r["seed"], f"N = {p['rollouts']}", f"β = {p['beta']:g}", s, score(p["prompt"][s]),
              score(p["final"][s]), diff_text(p["gain"][s])]
             for r in result["rows"] for p in (*r["by_rollouts"], *r["by_beta"]) for s in p["final"]]  # fmt: skip
-    return table(["task", "seed", "rollouts", "β", "split", "prompt", "after 1 iteration", "gain [95% CI]"], body)
+    return ["N is the pool of rollouts the iteration's pairs are drawn from; the number of pairs is the task's "
+            "at every N.", "", *table(["task", "seed", "rollouts", "β", "split", "prompt", "after 1 iteration",
+                                       "gain [95% CI]"], body)]  # fmt: skip
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:

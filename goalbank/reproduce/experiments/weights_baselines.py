@@ -11,9 +11,9 @@ from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage
 
 
-def goal_sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str) -> dict[str, Any]:
+def goal_sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str, **over: Any) -> dict[str, Any]:
     """The goal method's runs over the learning-rate grid, and the sweep's choice."""
-    runs = [runner.goal_cell(cells, task, seed, loss=loss, lr=lr) for lr in runner.cfg.goal_lrs]
+    runs = [runner.goal_cell(cells, task, seed, loss=loss, lr=lr, **over) for lr in runner.cfg.goal_lrs]
     return {"sweep": {str(r["lr"]): r["sweep_score"] for r in runs}, "chosen": best_of_sweep(runs)}
 
 
