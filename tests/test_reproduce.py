@@ -334,3 +334,16 @@ def test_a_verdict_pools_its_cells_differences() -> None:
     assert p["mean"] == pytest.approx(0.0) and p["cells"] == 2
     assert p["hi"] - p["lo"] == pytest.approx(0.2 * 2**0.5 / 2, rel=1e-6)  # each CI's SE, combined, over 2
     assert verdict("claim", []).pooled is None
+
+
+def test_continual_differences_are_paired_on_the_evaluation_episodes() -> None:
+    from goalbank.reproduce.experiments.continual import against_pgt
+
+    ones, zeros, half = [1.0] * 10, [0.0] * 10, [1.0, 0.0] * 5
+    # R[stage][task]: NCL learns a then b and forgets half of a; PGT learns both and keeps them
+    ncl = {"tasks": ["a", "b"], "matrix": {"id": [[ones, zeros], [half, ones]]}}
+    pgt = {"tasks": ["a", "b"], "matrix": {"id": [[ones, zeros], [ones, ones]]}}
+    out = against_pgt({"ncl": ncl, "pgt": pgt}, "ncl", "id")
+    assert out["forgetting"]["a"]["mean"] == pytest.approx(0.5) and out["forgetting"]["a"]["lo"] > 0
+    assert out["final_average"]["mean"] == pytest.approx(0.25)  # (1 + 1)/2 - (0.5 + 1)/2
+    assert set(out["forgetting"]) == {"a"}  # the last task has no later stage to forget in

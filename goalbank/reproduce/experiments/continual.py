@@ -21,8 +21,8 @@ from goalbank.reproduce.continual_runs import pgt_cell, weights_cell
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.plots import heatmaps
 from goalbank.reproduce.runs import Runner, best_of_sweep
-from goalbank.reproduce.tables import table, verdict
-from goalbank.stats import Estimate, mean_ci
+from goalbank.reproduce.tables import diff, diff_text, table, verdict
+from goalbank.stats import mean_ci
 
 NAMES = {"pgt": "PGT (goalbank)", "ncl": "NCL", "ewc": "EWC", "er": "ER", "kd": "KD"}
 
@@ -52,23 +52,29 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
         splits = list(chosen["pgt"]["matrix"])
         rows.append({"seed": seed, "sweeps": sweeps, "chosen": {k: {"lr": v["lr"], "strength": v.get("strength")}
                                                                 for k, v in chosen.items()},
-                     "summary": {k: {sp: summary(v, sp) for sp in splits} for k, v in chosen.items()}})  # fmt: skip
+                     "summary": {k: {sp: summary(v, sp) for sp in splits} for k, v in chosen.items()},
+                     "against_pgt": {m: {sp: against_pgt(chosen, m, sp) for sp in splits} for m in CL_METHODS}})  # fmt: skip
     return {"rows": rows, "verdicts": [verdict(f"PGT forgets less than {NAMES[m]}", less_forgetting(rows, m)).to_dict()
                                        for m in CL_METHODS]}  # fmt: skip
 
 
+def forgetting_episodes(run: dict[str, Any], split: str) -> dict[str, np.ndarray]:
+    """Per earlier task, per evaluation episode: R[j][j] - R[T][j] (the same seeds at both stages)."""
+    rows = [[np.asarray(v, dtype=float) for v in row] for row in run["matrix"][split]]
+    return {t: rows[j][j] - rows[-1][j] for j, t in enumerate(run["tasks"][: len(rows) - 1])}
+
+
+def against_pgt(chosen: dict[str, dict[str, Any]], method: str, split: str) -> dict[str, Any]:
+    """Paired on the evaluation episodes: the baseline's forgetting minus PGT's, per earlier task,
+    and PGT's final average minus the baseline's (both methods see the same seeds in the same order)."""
+    base, pgt = forgetting_episodes(chosen[method], split), forgetting_episodes(chosen["pgt"], split)
+    final = {k: np.concatenate([np.asarray(v, dtype=float) for v in chosen[k]["matrix"][split][-1]]) for k in (method, "pgt")}
+    return {"forgetting": {t: diff(base[t], pgt[t]) for t in base}, "final_average": diff(final["pgt"], final[method])}
+
+
 def less_forgetting(rows: list[dict[str, Any]], method: str) -> list[dict[str, Any]]:
-    """Per earlier task and split: baseline forgetting minus PGT's (normal-approximation CI)."""
-    out = []
-    for r in rows:
-        for split, base in r["summary"][method].items():
-            pgt = r["summary"]["pgt"][split]
-            for task, f in base["forgetting"].items():
-                a, b = Estimate(**f), Estimate(**pgt["forgetting"][task])
-                se = (((a.hi - a.lo) / 3.92) ** 2 + ((b.hi - b.lo) / 3.92) ** 2) ** 0.5
-                d = a.mean - b.mean
-                out.append({"mean": d, "lo": d - 1.96 * se, "hi": d + 1.96 * se})
-    return out
+    """Per seed, split and earlier task: the baseline's forgetting minus PGT's (paired CIs)."""
+    return [d for r in rows for by_split in r["against_pgt"][method].values() for d in by_split["forgetting"].values()]
 
 
 def _e(e: dict[str, Any]) -> str:
@@ -92,6 +98,11 @@ def render(result: dict[str, Any]) -> list[str]:
                 for i, row in enumerate(s[split]["matrix"]):
                     mat.append([NAMES[k], f"after {tasks[i]}", *[f"{e['mean']:.3f}" for e in row]])
             lines += [*table(["method", "stage", *tasks], mat), ""]
+            vs = [[NAMES[m], "; ".join(f"{t} {diff_text(d)}" for t, d in a[split]["forgetting"].items()) or "-",
+                   diff_text(a[split]["final_average"])] for m, a in r.get("against_pgt", {}).items()]  # fmt: skip
+            if vs:
+                lines += [f"Seed {r['seed']}, {split}, paired on the evaluation episodes:", ""]
+                lines += [*table(["baseline", "its forgetting − PGT's [95% CI]", "PGT − its final average"], vs), ""]
         lines += [f"Seed {r['seed']} sweeps (mean final success on validation seeds): " + "; ".join(
             f"{NAMES[k]} " + ", ".join(f"{x:g}: {v:.3f}" for x, v in pts) for k, pts in r["sweeps"].items())
             + " (PGT and NCL: learning rate; EWC, ER, KD: λ at NCL's chosen learning rate).", ""]  # fmt: skip
