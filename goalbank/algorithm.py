@@ -26,7 +26,7 @@ from typing import Any
 import torch
 
 from goalbank.budget import episode_budget
-from goalbank.config import TuneConfig
+from goalbank.config import SUCCESS_PAIR_MODES, TuneConfig
 from goalbank.errors import IncompatibleGoalError, NoPreferenceSignalError
 from goalbank.evaluate import SplitResult
 from goalbank.pools.run_pools import RunPools
@@ -149,7 +149,7 @@ def run_iteration(ctx: TuningContext, g_ref: torch.Tensor, label: str, it: int, 
     record: dict[str, Any] = {"iteration": it, "version": None, "n_rollouts": len(trajs), "n_success": sum(t.success for t in trajs),
                               "rollout_dir": str(out.root), "train_seeds": [collected.seeds[0], collected.seeds[-1]],
                               "seconds": seconds}
-    if cfg.pair_mode in ("success", "all_successes") and record["n_success"] == len(trajs):
+    if cfg.pair_mode in SUCCESS_PAIR_MODES and record["n_success"] == len(trajs):
         msg = f"iteration {it}: all {len(trajs)} rollouts succeeded; nothing to prefer, the goal is kept"
         ctx.log(msg)
         return IterationResult({**record, "outcome": "all_succeeded", "note": msg}, g_ref)

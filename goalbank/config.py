@@ -22,6 +22,8 @@ from goalbank.errors import GoalbankError
 LossName = Literal["dpo", "ipo", "slic", "bc"]
 LOSS_NAMES: tuple[str, ...] = ("dpo", "ipo", "slic", "bc")
 PAIR_MODES: tuple[str, ...] = ("success", "top_bottom", "all_successes")
+#: the modes that pair by binary success: a collection adds blocks while their winners are rare
+SUCCESS_PAIR_MODES: tuple[str, ...] = ("success", "all_successes")
 CHECKPOINT_SELECTS: tuple[str, ...] = ("heldout_loss", "validation")
 POOL_KINDS: tuple[str, ...] = ("process", "ray")
 STOP_RULES: tuple[str, ...] = ("significance", "fixed")
@@ -270,6 +272,7 @@ __all__ = [
     "POOL_KINDS",
     "START_SOURCES",
     "STOP_RULES",
+    "SUCCESS_PAIR_MODES",
     "LossConfig",
     "TuneConfig",
     "ipo_tau_from_beta",

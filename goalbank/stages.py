@@ -21,7 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from goalbank.config import TuneConfig
+from goalbank.config import SUCCESS_PAIR_MODES, TuneConfig
 from goalbank.errors import MissingDependencyError
 from goalbank.evaluate import SplitResult, evaluate_goal
 from goalbank.optimize import OptimizeResult, PairLogps, optimize
@@ -119,7 +119,7 @@ def collect_iteration(
         trajs += collect_stage(ctx, goal, block, label=label, salt=salt, out=out).trajectories
         seeds += block
         wins = sum(t.success for t in trajs)
-        rare = cfg.pair_mode == "success" and wins < cfg.min_winners and wins < len(trajs)
+        rare = cfg.pair_mode in SUCCESS_PAIR_MODES and wins < cfg.min_winners and wins < len(trajs)
         if not rare or len(seeds) + cfg.rollouts > cfg.max_iteration_rollouts:
             return Collected(trajs, seeds, label, out)
 

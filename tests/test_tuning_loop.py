@@ -110,10 +110,12 @@ def test_a_window_of_small_gains_keeps_a_poor_prompt_going() -> None:
     assert "iterations 1-2 together gained +0.010" in keep_going(ctx, [step(True), step(False)])
 
 
-def test_rare_successes_collect_more_blocks_until_enough_winners(tmp_path: Path) -> None:
+@pytest.mark.parametrize("pair_mode", ["success", "all_successes"])  # BC's data gets the same extra blocks
+def test_rare_successes_collect_more_blocks_until_enough_winners(tmp_path: Path, pair_mode: str) -> None:
     spec = _spec_variant(tmp_path, "toy_rare", **{"slip = 0.25": "slip = 0.45"})
     bank = GoalBank(tmp_path / "bank")
-    cfg = _cfg(stop_rule="fixed", iterations=1, rollouts=40, min_winners=30, max_iteration_rollouts=400)
+    cfg = _cfg(stop_rule="fixed", iterations=1, rollouts=40, min_winners=30, max_iteration_rollouts=400,
+               pair_mode=pair_mode)
     report = tune(spec, ToyAdapter(), bank, cfg, log=lambda m: None)
     (it,) = report.iterations
     assert it["n_rollouts"] > 40 and it["n_rollouts"] % 40 == 0  # more than one block of N
