@@ -21,8 +21,8 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from goalbank.config import SUCCESS_PAIR_MODES, TuneConfig
-from goalbank.errors import MissingDependencyError
+from goalbank.config import PAIR_MODES, SUCCESS_PAIR_MODES, TuneConfig
+from goalbank.errors import GoalbankError, MissingDependencyError
 from goalbank.evaluate import SplitResult, evaluate_goal
 from goalbank.optimize import OptimizeResult, PairLogps, optimize
 from goalbank.pairs import Pairs, load_labelled_pairs, select_all_successes, select_success, select_top_bottom
@@ -145,7 +145,9 @@ class RankedPairs:
             return select_success([t.success for t in trajectories], self.count, seed=seed)
         if self.mode == "all_successes":
             return select_all_successes([t.success for t in trajectories], seed=seed)
-        return select_top_bottom([t.ret for t in trajectories], self.count, seed=seed)
+        if self.mode == "top_bottom":
+            return select_top_bottom([t.ret for t in trajectories], self.count, seed=seed)
+        raise GoalbankError(f"unknown pair mode {self.mode!r}", hint=f"use one of {', '.join(PAIR_MODES)}")
 
 
 @dataclass(frozen=True)

@@ -199,7 +199,7 @@ def test_a_partial_report_names_what_has_not_run_and_sums_every_session_s_comput
     reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)
     reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)  # resumed: the same cells count once
     report = (tmp_path / "report.md").read_text()
-    assert "summed over 2 runs" in report and "1.5 core-hours (per experiment" in report and "gain_table 1.5" in report
+    assert "summed over 2 runs" in report and "1.5 run-hours (each run's wall time) (per experiment" in report and "gain_table 1.5" in report
     not_run = re.search(r"\*\*Not run yet:\*\* (.*)\. Their claims", report).group(1)
     assert "`gain_table`" not in not_run and "`dpo_vs_bc`" in not_run and "`multitask`" in not_run
 

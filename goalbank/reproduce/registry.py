@@ -30,8 +30,8 @@ RUN_ORDER: tuple[str, ...] = (
     "prompt_robustness",  # 10 runs and their prompts' validation scores
     "sample_efficiency",  # 24 runs of 1 iteration
     "dpo_vs_bc",  # 36 runs, 6 shared with the gain table
-    "loss_ablation",  # 54 runs of 1 iteration
     "finetune_ood",  # 18 fine-tuning runs; PGT's are dpo_vs_bc's
+    "loss_ablation",  # 90 runs of 1 iteration (5 per loss, task and seed)
     "continual",  # 30 sequences of 3 one-iteration stages
     "peft_baselines",  # 54 runs (LoRA, BitFit, VeRA)
     "multitask",  # 6 six-task fine-tunes, 18 more single-task fine-tunes, 12 more PGT runs

@@ -40,7 +40,7 @@ def header(cfg: ReproduceConfig, seconds: dict[str, float], compute: tuple[int, 
         "Wall time of each experiment's last attempt (runs read back from `cells/` cost nothing): "
         + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".", "",
         *([f"Compute in the finished runs (each run's own `seconds`, summed over {compute[0]} runs in `cells/`, "
-           f"across every session that resumed this folder): {compute[1] / 3600:.1f} core-hours"
+           f"across every session that resumed this folder): {compute[1] / 3600:.1f} run-hours (each run's wall time)"
            + (" (per experiment, a run shared with another counted in each: "
               + ", ".join(f"{k} {v / 3600:.1f}" for k, v in by_experiment.items()) + ")" if by_experiment else "")
            + ".", ""] if compute else []),

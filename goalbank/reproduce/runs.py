@@ -110,16 +110,17 @@ class Runner:
                       **{f"iter{i + 1}": {s: values_list(r.values) for s, r in ev.items()}
                          for i, ev in enumerate(report.evals)}}  # fmt: skip
             outcomes = [it.get("outcome") for it in report.iterations]
+            pairs = [it.get("pairs") for it in report.iterations]  # fewer than S where failures are scarce
             n_rollouts, stopped = [it.get("n_rollouts") for it in report.iterations], report.stopped
         except NoPreferenceSignalError as e:  # as the weight methods do: the prompt stays, recorded
             final = adapter.initial_goal(spec.prompt).detach()
             stages = {"prompt": self.evaluate(adapter, spec, final, "prompt")}
-            outcomes, n_rollouts, stopped = [f"stopped: {e.message}"], [], e.message
+            outcomes, n_rollouts, stopped, pairs = [f"stopped: {e.message}"], [], e.message, []
         return {
             "task": spec.name, "seed": cfg.seed, "prompt": spec.prompt["text"], "loss": cfg.loss, "lr": cfg.lr,
             "beta": cfg.beta, "ipo_tau": cfg.loss_config().tau if cfg.loss == "ipo" else None,
             "slic_delta": cfg.slic_delta, "rollouts": cfg.rollouts, "stages": stages, "outcomes": outcomes,
-            "n_rollouts": n_rollouts, "trainable_parameters": int(final.numel()),
+            "n_rollouts": n_rollouts, "pairs": pairs, "trainable_parameters": int(final.numel()),
             "sweep_score": self.sweep_score(adapter, spec, final),
             "seconds": round(time.perf_counter() - t0, 1), "stopped": stopped,
         }  # fmt: skip

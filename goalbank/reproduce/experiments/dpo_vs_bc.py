@@ -1,7 +1,8 @@
 """2. DPO against BC on positives at equal data: the same iterations, rollouts and protocol.
 
-Both tune the goal only. BC trains on every success of the iteration's rollouts (the paper's
-"positive trajectories"), not only the S winners DPO pairs, so equal data never starves it. Each
+Both tune the goal only. BC's pairs are every success of the iteration's rollouts (the paper's
+"positive trajectories"), not only the S winners DPO pairs, so equal data never starves it; both
+hold out the same share of their pairs (20%) for the held-out loss. Each
 method's learning rate is chosen from the same grid by its final goal's success on fresh
 validation seeds (never the eval seeds); the sweep is reported.
 """

@@ -73,7 +73,7 @@ def render(result: dict[str, Any]) -> list[str]:
     lines += ["", "Sweeps (final success on the sweep's validation seeds):", ""]
     lines += table(["task", "seed", "loss", "lr → sweep score (at)", "setting → sweep score (at the chosen lr)"],
                    [[r["task"], r["seed"], loss,
-                     ", ".join(f"{lr:g}: {s:.3f}" for lr, s in v["lr_sweep"]) + f" ({_point(v['lr_sweep_at'])})",
+                     ", ".join(f"{lr:g}: {s:.3f}" for lr, s in v.get("lr_sweep", [])) + f" ({_point(v.get('lr_sweep_at', {}))})",
                      ", ".join(f"{_point(p)}: {s:.3f}" for p, s in v["sweep"])]
                     for r in result["rows"] for loss, v in r["losses"].items()])  # fmt: skip
     return lines

@@ -19,6 +19,7 @@ from typing import Any
 
 from goalbank.baselines.multitask import multitask_iteration
 from goalbank.errors import NoPreferenceSignalError
+from goalbank.fileio import stable_digest
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.experiments.weights_baselines import method_choice, pgt_choice
@@ -49,7 +50,8 @@ def mtl_run(runner: Runner, seed: int, lr: float) -> dict[str, Any]:
 
 
 def mtl_cell(runner: Runner, cells: CellStore, seed: int, lr: float) -> dict[str, Any]:
-    key = ("mtl", seed, lr, runner.tasks_digest(runner.cfg.multitask_tasks))
+    # the key names the data rule, which changed (every task now holds out its pairs): older cells never match
+    key = ("mtl", seed, lr, stable_digest([runner.tasks_digest(runner.cfg.multitask_tasks), "each task holds out pairs"]))
     return cells.get(key, lambda: mtl_run(runner, seed, lr))
 
 

@@ -2,9 +2,10 @@
 against DPO's β at the default rollouts.
 
 Here each iteration collects exactly N rollouts (no extra blocks for rare winners), so the x axis
-is the pool the pairs are drawn from: the number of pairs S stays the task's (50), and a small N
-repeats winners and losers across pairs where a large one draws distinct ones. Every point is on
-the same eval seeds, so points are paired.
+is the pool the pairs are drawn from: up to the task's S pairs (50) at every N, fewer where
+failures are scarce (each winner meets distinct losers), and a small N repeats winners across
+pairs where a large one draws distinct ones. The pairs each point used are in its row. Every
+point is on the same eval seeds, so points are paired.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def point(runner: Runner, cells: CellStore, task: str, seed: int, rollouts: int,
         over["beta"] = beta
     r = runner.goal_cell(cells, task, seed, **over)
     final, base = final_stage(r), r["stages"]["prompt"]
-    return {"rollouts": rollouts, "beta": r["beta"], "prompt": base, "final": final,
+    return {"rollouts": rollouts, "beta": r["beta"], "prompt": base, "final": final, "pairs": (r.get("pairs") or [None])[0],
             "gain": {s: diff(final[s], base[s]) for s in final}}  # fmt: skip
 
 
@@ -40,12 +41,12 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
 
 
 def render(result: dict[str, Any]) -> list[str]:
-    body = [[r["task"], r["seed"], f"N = {p['rollouts']}", f"β = {p['beta']:g}", s, score(p["prompt"][s]),
+    body = [[r["task"], r["seed"], f"N = {p['rollouts']}", p.get("pairs") or "-", f"β = {p['beta']:g}", s, score(p["prompt"][s]),
              score(p["final"][s]), diff_text(p["gain"][s])]
             for r in result["rows"] for p in (*r["by_rollouts"], *r["by_beta"]) for s in p["final"]]  # fmt: skip
-    return ["N is the pool of rollouts the iteration's pairs are drawn from; the number of pairs is the task's "
-            "at every N.", "", *table(["task", "seed", "rollouts", "β", "split", "prompt", "after 1 iteration",
-                                       "gain [95% CI]"], body)]  # fmt: skip
+    return ["N is the pool of rollouts the iteration's pairs are drawn from: up to the task's S pairs at every N, "
+            "fewer where failures are scarce.", "", *table(["task", "seed", "rollouts", "pairs", "β", "split", "prompt",
+                                                           "after 1 iteration", "gain [95% CI]"], body)]  # fmt: skip
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
