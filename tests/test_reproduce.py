@@ -179,7 +179,7 @@ def test_a_report_never_mixes_in_results_of_another_budget(tmp_path: Path) -> No
     fake = Experiment("gain_table", "t", "c", run=lambda runner, cells: {"rows": [], "verdicts": []}, render=lambda r: ["x"])
     done = reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)
     stored = json.loads((tmp_path / "results.json").read_text())
-    assert stored["protocol"] == CellStore(tmp_path, {"config": quick_config().to_dict(), "schema": CELL_SCHEMA}).protocol
+    assert stored["protocol"] == CellStore(tmp_path, {"protocol": quick_config().protocol(), "schema": CELL_SCHEMA}).protocol
     assert done["results"] == {"gain_table": {"rows": [], "verdicts": [], "compute_s": 0.0}}
     assert "dpo_vs_bc" not in stored["experiments"]  # the other budget's result was dropped, not kept
 
@@ -347,3 +347,22 @@ def test_continual_differences_are_paired_on_the_evaluation_episodes() -> None:
     assert out["forgetting"]["a"]["mean"] == pytest.approx(0.5) and out["forgetting"]["a"]["lo"] > 0
     assert out["final_average"]["mean"] == pytest.approx(0.25)  # (1 + 1)/2 - (0.5 + 1)/2
     assert set(out["forgetting"]) == {"a"}  # the last task has no later stage to forget in
+
+
+def test_a_grown_grid_keeps_the_finished_runs_and_a_new_budget_does_not() -> None:
+    """The cells' folder is keyed by the shared budget alone: each cell's key names its own task,
+    seed, method and hyperparameters, so adding a grid point or a task later reuses every run."""
+    from dataclasses import replace
+
+    from goalbank.reproduce.cells import CellStore
+    from goalbank.reproduce.config import ReproduceConfig
+    from goalbank.reproduce.runs import CELL_SCHEMA
+
+    def folder(cfg: ReproduceConfig) -> str:
+        return CellStore(Path("cells"), {"protocol": cfg.protocol(), "schema": CELL_SCHEMA}).protocol
+
+    base = ReproduceConfig()
+    grown = replace(base, cl_strengths=(*base.cl_strengths, 100.0), tasks=(*base.tasks, "pickup_red_key"))
+    assert folder(grown) == folder(base)
+    assert folder(replace(base, eval_episodes=500)) != folder(base)
+    assert folder(replace(base, sweep_episodes=300)) != folder(base)

@@ -25,6 +25,13 @@ ROBUSTNESS_PROMPTS: dict[str, tuple[str, ...]] = {
 }  # fmt: skip
 
 
+#: the shared budget: changing any of these changes every run, so it starts a new cells folder
+PROTOCOL_FIELDS: tuple[str, ...] = (
+    "iterations", "rollouts", "min_winners", "max_iteration_rollouts", "epochs", "max_epochs", "eval_episodes",
+    "val_episodes", "sweep_episodes", "envs",
+)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class ReproduceConfig:
     """What every method gets: the same tasks, tuning seeds, rollouts per iteration, iterations,
@@ -82,6 +89,12 @@ class ReproduceConfig:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def protocol(self) -> dict[str, Any]:
+        """What every run shares and no cell key names: the cells' folder is keyed by it alone,
+        so growing a grid or adding a task later keeps every finished run (each key names its
+        own task, seed, method and hyperparameters)."""
+        return {k: getattr(self, k) for k in PROTOCOL_FIELDS}
+
 
 def quick_config() -> ReproduceConfig:
     """A small-budget smoke run: one task with room, one seed, one short iteration, 1-2 grid points."""
@@ -97,4 +110,4 @@ def quick_config() -> ReproduceConfig:
     )  # fmt: skip
 
 
-__all__ = ["GAIN_TASKS", "NO_ROOM_TASKS", "ROBUSTNESS_PROMPTS", "ReproduceConfig", "quick_config"]
+__all__ = ["GAIN_TASKS", "NO_ROOM_TASKS", "PROTOCOL_FIELDS", "ROBUSTNESS_PROMPTS", "ReproduceConfig", "quick_config"]

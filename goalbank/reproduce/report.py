@@ -93,7 +93,7 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
     each cell while one computes it. An experiment (or one of its cells) another worker holds is
     retried after the others, every `poll_s` seconds once only such experiments are left."""
     out.mkdir(parents=True, exist_ok=True)
-    cells = CellStore(out / "cells", {"config": cfg.to_dict(), "schema": CELL_SCHEMA})
+    cells = CellStore(out / "cells", {"protocol": cfg.protocol(), "schema": CELL_SCHEMA})
     runner = Runner(cfg, progress, log)
     earlier = read_json(out / "results.json") if (out / "results.json").exists() else {}
     # results of another budget (a --quick run into a full run's folder) are never mixed in
