@@ -198,14 +198,9 @@ def select_top_bottom(scores: Sequence[float], s: int, seed: int) -> Pairs:
     )
 
 
-def select_success(successes: Sequence[bool], s: int, seed: int) -> Pairs:
-    """Binary-success pairs, drawn uniformly without replacement (seeded).
-
-    With at least S successes and failures: S winners and S losers, paired in draw order. With
-    fewer successes (a poor prompt), every success is a winner and each is paired with
-    ceil(S / #successes) distinct losers, so the loss still sees about S pairs and far more of
-    the failures than one loser per winner would show it (measured in docs/tasks.md)."""
-    _check_s(s)
+def split_by_success(successes: Sequence[bool]) -> tuple[np.ndarray, np.ndarray]:
+    """The indices of the successes and of the failures, after checking every flag is boolean
+    and both sides are non-empty (nothing to prefer otherwise)."""
     flags: list[bool] = []
     for i, v in enumerate(successes):
         if isinstance(v, bool | np.bool_) or (isinstance(v, int | np.integer) and v in (0, 1)):
@@ -226,6 +221,18 @@ def select_success(successes: Sequence[bool], s: int, seed: int) -> Pairs:
             hint="the goal already solves this task; evaluate on harder seeds, use graded scores with "
             "select_top_bottom, or collect more rollouts",
         )
+    return succ, fail
+
+
+def select_success(successes: Sequence[bool], s: int, seed: int) -> Pairs:
+    """Binary-success pairs, drawn uniformly without replacement (seeded).
+
+    With at least S successes and failures: S winners and S losers, paired in draw order. With
+    fewer successes (a poor prompt), every success is a winner and each is paired with
+    ceil(S / #successes) distinct losers, so the loss still sees about S pairs and far more of
+    the failures than one loser per winner would show it (measured in docs/tasks.md)."""
+    _check_s(s)
+    succ, fail = split_by_success(successes)
     rng = np.random.default_rng(seed)
     winners = min(int(s), succ.size)
     per_winner = min(-(-int(s) // winners), fail.size)  # ceil(S / winners), at most every failure
@@ -251,10 +258,7 @@ def select_all_successes(successes: Sequence[bool], seed: int) -> Pairs:
     """Every success as a winner, each against one failure (drawn without replacement while
     they last, seeded): "BC on positives" trains on all the positives of its rollouts, not only
     the S winners a preference loss pairs, so an equal-data comparison does not starve it."""
-    base = select_success(successes, 1, seed)  # validates the flags and the signal
-    flags = [bool(v) for v in successes]
-    succ = np.array([i for i, f in enumerate(flags) if f], dtype=np.int64)
-    fail = np.array([i for i, f in enumerate(flags) if not f], dtype=np.int64)
+    succ, fail = split_by_success(successes)
     rng = np.random.default_rng(seed)
     winners = rng.permutation(succ)
     losers = rng.permutation(fail)
@@ -262,8 +266,8 @@ def select_all_successes(successes: Sequence[bool], seed: int) -> Pairs:
         chosen=tuple(int(i) for i in winners),
         rejected=tuple(int(losers[j % fail.size]) for j in range(winners.size)),
         mode="all_successes",
-        n_candidates_chosen=base.n_candidates_chosen,
-        n_candidates_rejected=base.n_candidates_rejected,
+        n_candidates_chosen=int(succ.size),
+        n_candidates_rejected=int(fail.size),
     )
 
 

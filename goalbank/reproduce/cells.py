@@ -53,6 +53,7 @@ class CellStore:
         self.protocol = stable_digest(protocol)
         self.computed: list[str] = []  # keys computed by this process (the rest were read back)
         self.used: set[Path] = set()  # every cell got since the last `track()`
+        self.seconds: dict[Path, float | None] = {}  # each cell's recorded time, as it was got
 
     def path(self, *key: Any) -> Path:
         name = "-".join(str(k).replace("/", "_").replace(" ", "_") for k in key)
@@ -61,13 +62,14 @@ class CellStore:
     def get(self, key: tuple[Any, ...], compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
         path = self.path(*key)
         self.used.add(path)
-        if path.exists():
-            return read_json(path)
-        with claimed(path.with_suffix(".lock")):
-            if not path.exists():  # another worker may have finished it while we looked
-                write_json(path, compute())
-                self.computed.append(path.stem)
-        return read_json(path)  # the same types on every path (lists, not arrays)
+        if not path.exists():
+            with claimed(path.with_suffix(".lock")):
+                if not path.exists():  # another worker may have finished it while we looked
+                    write_json(path, compute())
+                    self.computed.append(path.stem)
+        value = read_json(path)  # the same types on every path (lists, not arrays)
+        self.seconds[path] = value.get("seconds")
+        return value
 
     def track(self) -> None:
         """Start a new record of the cells got (one experiment's)."""
@@ -78,7 +80,10 @@ class CellStore:
         summed: what they cost over every session that resumed the folder (a report's wall time
         per experiment is only its last attempt's, where read-back runs cost nothing)."""
         files = sorted(paths) if paths is not None else sorted((self.root / self.protocol).glob("*.json"))
-        timed = [s for f in files if f.exists() and (s := read_json(f).get("seconds")) is not None]
+        for f in files:  # cells another worker wrote since: read once
+            if f not in self.seconds and f.exists():
+                self.seconds[f] = read_json(f).get("seconds")
+        timed = [s for f in files if (s := self.seconds.get(f)) is not None]
         return len(timed), float(sum(timed))
 
 

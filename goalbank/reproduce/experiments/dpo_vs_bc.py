@@ -20,16 +20,15 @@ from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
 LOSSES = ("dpo", "bc")
-#: each method's pairs: DPO's S winners against losers, BC every success (it ignores the losers)
-PAIR_MODE = {"dpo": None, "bc": "all_successes"}
+#: each method's pairs: DPO's S winners against losers (the default), BC every success (it ignores the losers)
+PAIRS = {"dpo": {}, "bc": {"pair_mode": "all_successes"}}
 
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, diffs = [], []
     for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
-            by = {loss: goal_sweep(runner, cells, task, seed, loss, **({"pair_mode": PAIR_MODE[loss]} if PAIR_MODE[loss] else {}))
-                  for loss in LOSSES}  # fmt: skip
+            by = {loss: goal_sweep(runner, cells, task, seed, loss, **PAIRS[loss]) for loss in LOSSES}
             dpo, bc = (final_stage(by[m]["chosen"]) for m in LOSSES)
             cell = {"task": task, "seed": seed, "prompt": by["dpo"]["chosen"]["stages"]["prompt"],
                     "dpo": dpo, "bc": bc, "sweep": {m: by[m]["sweep"] for m in LOSSES},
