@@ -328,6 +328,38 @@ def test_every_loss_sweeps_its_learning_rate_then_its_own_parameter_at_the_chose
     assert [lr for lr, _ in out["lr_sweep"]] == [1e-3, 3e-3, 1e-2] and out["lr_sweep_at"] == {"ipo_tau": 0.3}
 
 
+def test_robustness_tunes_every_prompt_on_every_seed_against_the_validation_best_prompt() -> None:
+    """From a poor phrasing one seed's outcome is no evidence: every (prompt, seed) is a run, and
+    each is set against the best prompt (chosen on sweep seeds, never eval seeds) of its own seed."""
+    from goalbank.reproduce.config import ReproduceConfig
+    from goalbank.reproduce.experiments.prompt_robustness import run
+
+    calls: list[tuple[str, int]] = []
+    sweep = {"good": 0.9, "poor": 0.1}
+
+    class FakeRunner:
+        cfg = ReproduceConfig(seeds=(0, 1), robustness={"t": ("poor", "good")})
+
+        def goal_cell(self, cells, task, seed, prompt):
+            calls.append((prompt, seed))
+            start = {"good": 0.8, "poor": 0.0}[prompt] + seed  # eval seeds: the sweep alone picks "good"
+            return {"prompt": prompt, "stages": {"prompt": {"id": [start] * 4}, "iter1": {"id": [start + 0.5] * 4}}}
+
+        def prompt_sweep_cell(self, cells, task, prompt):
+            return sweep[prompt]
+
+        def canonical_cell(self, cells, task):
+            return {"id": [1.0] * 4}
+
+    out = run(FakeRunner(), None)
+    assert sorted(calls) == [("good", 0), ("good", 1), ("poor", 0), ("poor", 1)]
+    rows = {(r["prompt"], r["seed"]): r for r in out["rows"]}
+    assert all(r["best_prompt"] == "good" for r in rows.values())
+    assert rows[("poor", 1)]["vs_best_prompt"]["id"]["mean"] == pytest.approx(1.5 - 1.8)  # seed 1's best start
+    assert rows[("good", 0)]["vs_best_prompt"]["id"]["mean"] == pytest.approx(0.5)
+    assert len(out["rows"]) == 4
+
+
 def test_a_verdict_pools_its_cells_differences() -> None:
     cells = [{"mean": 0.1, "lo": 0.0, "hi": 0.2}, {"mean": -0.1, "lo": -0.2, "hi": 0.0}]
     p = verdict("claim", cells, kind="matches").pooled
@@ -362,7 +394,7 @@ def test_a_grown_grid_keeps_the_finished_runs_and_a_new_budget_does_not() -> Non
         return CellStore(Path("cells"), {"protocol": cfg.protocol(), "schema": CELL_SCHEMA}).protocol
 
     base = ReproduceConfig()
-    grown = replace(base, cl_strengths=(*base.cl_strengths, 100.0), tasks=(*base.tasks, "pickup_red_key"))
+    grown = replace(base, cl_strengths=(*base.cl_strengths, 1000.0), tasks=(*base.tasks, "pickup_red_key"))
     assert folder(grown) == folder(base)
     assert folder(replace(base, eval_episodes=500)) != folder(base)
     assert folder(replace(base, sweep_episodes=300)) != folder(base)

@@ -61,7 +61,9 @@ class ReproduceConfig:
     robustness: dict[str, tuple[str, ...]] = field(default_factory=lambda: dict(ROBUSTNESS_PROMPTS))
     continual_tasks: tuple[str, ...] = ("pickup_blue_box", "pickup_red_ball", "pickup_purple_ball")
     continual_iterations: int = 1  # per task stage, for every method (a sequence costs tasks x this)
-    cl_strengths: tuple[float, ...] = (0.1, 1.0, 10.0)  # λ of EWC, ER and KD, swept at NCL's chosen lr
+    # λ of EWC, ER and KD, swept at NCL's chosen lr: four decades, because the penalties differ in
+    # scale (at λ = 1 a spot check gave KD 2% of the loss, EWC and ER about 20%)
+    cl_strengths: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0)
     multitask_tasks: tuple[str, ...] = GAIN_TASKS[:6]
     quick: bool = False
 
