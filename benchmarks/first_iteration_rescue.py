@@ -1,4 +1,4 @@
-"""One PGT iteration from a poor phrasing, under three settings, on several tuning seeds.
+"""One PGT iteration from a poor phrasing, under four settings, on several tuning seeds.
 
 `goalbank reproduce` tuned "grab the azure crate" (pickup_blue_box, 3% success) to 0.202 in 3
 iterations, where the 2026-12-14 code had reached 0.930 (benchmarks/old_code_rescue.py reruns

@@ -28,7 +28,7 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
         canonical = runner.canonical_cell(cells, task)
         for seed in runner.cfg.seeds:
             runs = [runner.goal_cell(cells, task, seed, prompt=p) for p in prompts]
-            best_start = next(r for r in runs if r["prompt"] == best)["stages"]["prompt"]
+            best_start = runs[prompts.index(best)]["stages"]["prompt"]
             for r in runs:
                 final = final_stage(r)
                 rows.append({"task": task, "seed": seed, "prompt": r["prompt"], "stages": r["stages"],
