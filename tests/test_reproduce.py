@@ -116,8 +116,15 @@ def test_peft_baselines_start_as_the_frozen_policy_and_train_only_their_paramete
     goal = adapter.initial_goal(spec.prompt)
     before = _logits(adapter, obs, goal)
     base = {n: p.detach().clone() for n, p in policy.named_parameters()}
-    params = inject(adapter, method)
+    params = inject(adapter, method, seed=3)
+    assert not any(m.training for m in policy.modules())  # evaluated as the frozen policy was
     assert torch.allclose(_logits(adapter, obs, goal), before, atol=1e-6)  # identity at the start
+    torch.manual_seed(12345)  # what the process drew before must not matter, the seed must
+    again = inject(get_family("babyai").build_adapter(spec), method, seed=3)
+    other = inject(get_family("babyai").build_adapter(spec), method, seed=4)
+    assert all(torch.equal(p, q) for p, q in zip(params, again, strict=True))
+    if method == "lora":  # the only one with a random start (VeRA's projections have peft's fixed key)
+        assert not all(torch.equal(p, q) for p, q in zip(params, other, strict=True))
     total = sum(p.numel() for p in policy.parameters())
     assert 0 < sum(p.numel() for p in params) < total / 10
     opt = torch.optim.SGD(params, lr=1.0)
@@ -303,9 +310,34 @@ def test_stopping_the_command_stops_its_other_workers(tmp_path: Path, sigint: st
                 os.kill(pid, signal.SIGKILL)
 
 
+@pytest.mark.parametrize(
+    ("grid", "scores", "added"),
+    [
+        ((1e-3, 3e-3, 1e-2), {1e-3: 0.1, 3e-3: 0.5, 1e-2: 0.2}, []),  # chosen inside: the grid as it is
+        ((1e-3, 3e-3, 1e-2), {1e-3: 0.1, 3e-3: 0.2, 1e-2: 0.3, 3e-2: 0.25}, [3e-2]),  # one step up, then inside
+        ((1e-3, 3e-3, 1e-2), {1e-3: 0.1, 3e-3: 0.2, 1e-2: 0.3, 3e-2: 0.4, 9e-2: 0.5}, [3e-2, 9e-2]),  # at most 2
+        ((1e-5, 1e-4, 1e-3), {1e-5: 0.9, 1e-4: 0.5, 1e-3: 0.1, 1e-6: 0.8}, [1e-6]),  # and down
+        ((3e-3,), {3e-3: 0.5}, []),  # one point has no edge to step past
+    ],
+)
+def test_a_learning_rate_sweep_steps_past_an_edge_it_chooses(grid, scores, added) -> None:
+    from goalbank.reproduce.runs import best_of_sweep, lr_sweep
+
+    calls: list[float] = []
+
+    def run_at(lr: float) -> dict[str, float]:
+        calls.append(lr)
+        return {"lr": lr, "sweep_score": scores[lr]}
+
+    runs = lr_sweep(run_at, grid)
+    assert calls == [*sorted(grid), *added]  # each rate run once, the grid first
+    assert [r["lr"] for r in runs] == sorted(calls)
+    assert best_of_sweep(runs)["sweep_score"] == max(scores[lr] for lr in calls)
+
+
 def test_every_loss_sweeps_its_learning_rate_then_its_own_parameter_at_the_chosen_rate() -> None:
-    """The ablation's two-step sweep: 3 rates at the middle point, then 3 points at the best rate
-    (5 distinct runs), each choice by the sweep score alone."""
+    """The ablation's two-step sweep: 3 rates at the middle point (and one step past the edge it
+    chose), then 3 points at the best rate (6 distinct runs), each choice by the sweep score alone."""
     from goalbank.reproduce.config import ReproduceConfig
     from goalbank.reproduce.experiments.loss_ablation import sweep
 
@@ -317,15 +349,15 @@ def test_every_loss_sweeps_its_learning_rate_then_its_own_parameter_at_the_chose
         def goal_cell(self, cells, task, seed, loss, iterations, lr, ipo_tau):
             assert loss == "ipo" and iterations == 1
             calls.append((lr, ipo_tau))
-            score = {1e-3: 0.2, 3e-3: 0.1, 1e-2: 0.3}[lr] + {0.05: 0.0, 0.3: 0.01, 1.0: 0.05}[ipo_tau]
+            score = {1e-3: 0.2, 3e-3: 0.1, 1e-2: 0.3, 3e-2: 0.25}[lr] + {0.05: 0.0, 0.3: 0.01, 1.0: 0.05}[ipo_tau]
             return {"lr": lr, "sweep_score": score, "stages": {"prompt": {"id": [0.0]}, "iter1": {"id": [float(lr)]}}}
 
     points = [{"ipo_tau": t} for t in (0.05, 0.3, 1.0)]
     out = sweep(FakeRunner(), None, "t", 0, "ipo", points)
-    assert calls[:3] == [(1e-3, 0.3), (3e-3, 0.3), (1e-2, 0.3)]  # the rate at the middle point
-    assert calls[3:] == [(1e-2, 0.05), (1e-2, 0.3), (1e-2, 1.0)] and len(set(calls)) == 5  # then the point at 1e-2
+    assert calls[:4] == [(1e-3, 0.3), (3e-3, 0.3), (1e-2, 0.3), (3e-2, 0.3)]  # the rate at the middle point
+    assert calls[4:] == [(1e-2, 0.05), (1e-2, 0.3), (1e-2, 1.0)] and len(set(calls)) == 6  # then the point at 1e-2
     assert out["chosen"] == {"lr": 1e-2, "ipo_tau": 1.0} and out["final"] == {"id": [1e-2]}
-    assert [lr for lr, _ in out["lr_sweep"]] == [1e-3, 3e-3, 1e-2] and out["lr_sweep_at"] == {"ipo_tau": 0.3}
+    assert [lr for lr, _ in out["lr_sweep"]] == [1e-3, 3e-3, 1e-2, 3e-2] and out["lr_sweep_at"] == {"ipo_tau": 0.3}
 
 
 def test_robustness_tunes_every_prompt_on_every_seed_against_the_validation_best_prompt() -> None:
@@ -398,3 +430,22 @@ def test_a_grown_grid_keeps_the_finished_runs_and_a_new_budget_does_not() -> Non
     assert folder(grown) == folder(base)
     assert folder(replace(base, eval_episodes=500)) != folder(base)
     assert folder(replace(base, sweep_episodes=300)) != folder(base)
+
+
+def test_the_peft_table_labels_each_column_by_its_method_even_read_back_from_json() -> None:
+    """results.json is written with sorted keys (bitfit, lora, vera): the columns must follow the
+    methods' names, not the dict's order (they were swapped once)."""
+    from goalbank.reproduce.experiments.peft_baselines import render
+
+    def method(value: float, parameters: int) -> dict:
+        return {"final": {"id": [value] * 4}, "lr": 1e-3, "parameters": parameters, "sweep": {"0.001": value}}
+
+    row = {"task": "t", "seed": 0, "prompt": {"id": [0.0] * 4}, "pgt": {"id": [1.0] * 4}, "pgt_lr": 3e-3,
+           "pgt_parameters": 384, "pgt_sweep": {"0.003": 1.0},
+           "methods": {"lora": method(0.25, 49720), "bitfit": method(0.5, 1415), "vera": method(0.75, 1799)}}  # fmt: skip
+    fresh = render({"rows": [row]})
+    read_back = render(json.loads(json.dumps({"rows": [row]}, sort_keys=True)))
+    assert read_back == fresh
+    header, _, values = (line.split(" | ") for line in fresh[:3])
+    assert values[header.index("LoRA")].startswith("0.250") and values[header.index("BitFit")].startswith("0.500")
+    assert "LoRA 49,720, BitFit 1,415, VeRA 1,799, PGT 384." in "\n".join(fresh)

@@ -36,11 +36,13 @@ def _adapter_config(method: str, targets: list[str], rank: int):
     return VeraConfig(r=rank, vera_dropout=0.0, target_modules=targets)
 
 
-def inject(adapter: PolicyAdapter, method: str, rank: int = 8) -> list[torch.nn.Parameter]:
+def inject(adapter: PolicyAdapter, method: str, rank: int = 8, seed: int = 0) -> list[torch.nn.Parameter]:
     """Add `method`'s trainable parameters to the adapter's modules, in place; return them.
 
     LoRA and VeRA start as the identity (peft zero-initialises B / the lambda_b scales), so the
-    injected policy acts exactly as before until it is trained."""
+    injected policy acts exactly as before until it is trained. LoRA's random A matrices come
+    from `seed`, not from whatever the process drew before, so a run is repeatable; the modules
+    are left in eval mode, as the frozen policy was (peft's layers start in train mode)."""
     if method not in PEFT_METHODS:
         raise GoalbankError(f"unknown PEFT method {method!r}", hint=f"one of: {', '.join(PEFT_METHODS)}")
     params: list[torch.nn.Parameter] = []
@@ -53,7 +55,10 @@ def inject(adapter: PolicyAdapter, method: str, rank: int = 8) -> list[torch.nn.
         if targets:
             from peft import get_peft_model
 
-            get_peft_model(module, _adapter_config(method, targets, rank))  # modifies `module` in place
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                get_peft_model(module, _adapter_config(method, targets, rank))  # modifies `module` in place
+            module.eval()
             marker = "lora_" if method == "lora" else "vera_lambda"
             params += [p for name, p in module.named_parameters() if marker in name]
     if not params:

@@ -87,14 +87,22 @@ def weights_sequence(runner: Runner, seed: int, method: str, lr: float, strength
                    iterations=stages)
 
 
+def sequence_digest(runner: Runner, seed: int) -> str:
+    """What a sequence depends on beyond its method and hyperparameters: every task's spec and
+    policy, and the resolved tuning config of each stage (so a changed default reads no old cell)."""
+    c = runner.cfg
+    stages = [runner.tune_config(runner.spec(t), seed, iterations=c.continual_iterations).to_dict() for t in c.continual_tasks]
+    return stable_digest([runner.tasks_digest(c.continual_tasks), c.continual_iterations, stages])
+
+
 def pgt_cell(runner: Runner, cells: CellStore, seed: int, lr: float | None) -> dict[str, Any]:
-    key = ("cl", "pgt", seed, lr, stable_digest([runner.tasks_digest(runner.cfg.continual_tasks), runner.cfg.continual_iterations]))
+    key = ("cl", "pgt", seed, lr, sequence_digest(runner, seed))
     return cells.get(key, lambda: pgt_sequence(runner, seed, lr))
 
 
 def weights_cell(runner: Runner, cells: CellStore, seed: int, method: str, lr: float, strength: float) -> dict[str, Any]:
-    key = ("cl", method, seed, lr, strength, stable_digest([runner.tasks_digest(runner.cfg.continual_tasks), runner.cfg.continual_iterations]))
+    key = ("cl", method, seed, lr, strength, sequence_digest(runner, seed))
     return cells.get(key, lambda: weights_sequence(runner, seed, method, lr, strength))
 
 
-__all__ = ["pgt_cell", "pgt_sequence", "weights_cell", "weights_sequence"]
+__all__ = ["pgt_cell", "pgt_sequence", "sequence_digest", "weights_cell", "weights_sequence"]

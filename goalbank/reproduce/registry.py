@@ -23,16 +23,16 @@ EXPERIMENTS: dict[str, Experiment] = {
               sample_efficiency)
 }  # fmt: skip
 #: the order a run takes them in, cheapest first (tuning runs at the full budget, cells another
-#: experiment shares counted once): a run cut short has then finished the most experiments. The
-#: report keeps the paper's order.
+#: experiment shares counted once, and each learning-rate sweep's grid before any edge steps):
+#: a run cut short has then finished the most experiments. The report keeps the paper's order.
 RUN_ORDER: tuple[str, ...] = (
     "gain_table",  # 24 runs of 3 iterations, 12 canonical-phrase scores
-    "prompt_robustness",  # 10 runs and their prompts' validation scores
+    "prompt_robustness",  # 20 runs and their prompts' validation scores
     "sample_efficiency",  # 24 runs of 1 iteration
     "dpo_vs_bc",  # 36 runs, 6 shared with the gain table
     "finetune_ood",  # 18 fine-tuning runs; PGT's are dpo_vs_bc's
     "loss_ablation",  # 90 runs of 1 iteration (5 per loss, task and seed)
-    "continual",  # 30 sequences of 3 one-iteration stages
+    "continual",  # 36 sequences of 3 one-iteration stages
     "peft_baselines",  # 54 runs (LoRA, BitFit, VeRA)
     "multitask",  # 6 six-task fine-tunes, 18 more single-task fine-tunes, 12 more PGT runs
 )

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,8 @@ WEIGHT_METHODS: tuple[str, ...] = ("full", "lora", "bitfit", "vera")
 CELL_SCHEMA = 2
 #: adapter rank per PEFT method: VeRA's frozen random projections need a high rank (peft's default)
 PEFT_RANKS: dict[str, int] = {"lora": 8, "vera": 256, "bitfit": 0}
+#: how a PEFT method's random initialisation is drawn (in its cells' keys: a change reads no old cell)
+PEFT_INIT = "seeded by the tuning seed"
 
 
 @dataclasses.dataclass
@@ -152,8 +155,9 @@ class Runner:
     def weights_cell(self, cells: CellStore, task: str, seed: int, method: str, lr: float, **over: Any) -> dict[str, Any]:
         spec = self.spec(task)
         cfg = self.tune_config(spec, seed, **over)
-        rank = PEFT_RANKS.get(method)  # a changed adapter rank must never read an old cell
-        key = ("weights", task, seed, method, lr, stable_digest([cfg.to_dict(), self.identity(spec), rank]))
+        # a changed adapter rank or initialisation must never read an old cell (full fine-tuning has neither)
+        peft = [PEFT_RANKS[method], PEFT_INIT] if method in PEFT_RANKS else [None]
+        key = ("weights", task, seed, method, lr, stable_digest([cfg.to_dict(), self.identity(spec), *peft]))
         return cells.get(key, lambda: self.weights_run(spec, cfg, method, lr))
 
     def weights_run(self, spec: TaskSpec, cfg: TuneConfig, method: str, lr: float) -> dict[str, Any]:
@@ -164,7 +168,7 @@ class Runner:
         factory = PolicyWeightsTrainable
         trainable_count = sum(p.numel() for m in adapter.modules() for p in m.parameters())
         if method != "full":
-            params = inject(adapter, method, PEFT_RANKS[method])
+            params = inject(adapter, method, PEFT_RANKS[method], seed=cfg.seed)
             factory, trainable_count = peft_trainable_factory(params), sum(p.numel() for p in params)
         used, outcomes, done, data = 0, [], 0, []
         for it in range(1, cfg.iterations + 1):
@@ -205,4 +209,26 @@ def best_of_sweep(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return max(runs, key=lambda r: r["sweep_score"])
 
 
-__all__ = ["CELL_SCHEMA", "PEFT_RANKS", "WEIGHT_METHODS", "Runner", "best_of_sweep", "final_stage", "iteration_record"]
+#: how many rates a learning-rate sweep may add past the edge of its grid
+MAX_EDGE_STEPS = 2
+
+
+def lr_sweep(run_at: Callable[[float], dict[str, Any]], grid: tuple[float, ...]) -> list[dict[str, Any]]:
+    """Every rate of `grid`, then one more step past whichever edge the sweep chose (the grid's
+    own ratio there, rounded to one significant figure), up to MAX_EDGE_STEPS: a choice at an
+    edge says the grid was too narrow for that method, and every method gets the same rule.
+    Returns the runs in rate order."""
+    runs = {lr: run_at(lr) for lr in sorted(grid)}
+    for _ in range(MAX_EDGE_STEPS if len(grid) > 1 else 0):
+        rates = sorted(runs)
+        best = max(rates, key=lambda r: runs[r]["sweep_score"])  # as best_of_sweep over the returned runs
+        if best not in (rates[0], rates[-1]):
+            break
+        edge, inner = (rates[-1], rates[-2]) if best == rates[-1] else (rates[0], rates[1])
+        lr = float(f"{edge * edge / inner:.0e}")
+        runs[lr] = run_at(lr)
+    return [runs[lr] for lr in sorted(runs)]
+
+
+__all__ = ["CELL_SCHEMA", "MAX_EDGE_STEPS", "PEFT_RANKS", "WEIGHT_METHODS", "Runner", "best_of_sweep", "final_stage",
+           "iteration_record", "lr_sweep"]

@@ -14,7 +14,7 @@ from typing import Any
 
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
-from goalbank.reproduce.experiments.weights_baselines import goal_sweep
+from goalbank.reproduce.experiments.weights_baselines import goal_sweep, sweep_text
 from goalbank.reproduce.plots import bars
 from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
@@ -48,7 +48,7 @@ def render(result: dict[str, Any]) -> list[str]:
     lines = table(["task", "seed", "split", "prompt", "BC (chosen lr)", "DPO (chosen lr)", "DPO − BC [95% CI]"], body)
     lines += ["", "Learning-rate sweep (final success on the sweep's validation seeds):", ""]
     lines += table(["task", "seed", "method", "lr → sweep score"],
-                   [[r["task"], r["seed"], m, ", ".join(f"{lr}: {v:.3f}" for lr, v in r["sweep"][m].items())]
+                   [[r["task"], r["seed"], m, sweep_text(r["sweep"][m])]
                     for r in result["rows"] for m in LOSSES])  # fmt: skip
     return lines
 

@@ -40,7 +40,7 @@ def render(result: dict[str, Any]) -> list[str]:
                          f"{score(ft)} (lr {r['ft']['lr']:g})", f"{score(r['pgt'][split])} (lr {r['pgt_lr']:g})",
                          diff_text(diff(r["pgt"][split], ft)), relative(ft, r["pgt"][split])])  # fmt: skip
             sweep.append([r["task"], r["seed"], split,
-                          ", ".join(f"{lr}: {score(v[split])}" for lr, v in r["ft"]["by_lr"].items())])  # fmt: skip
+                          ", ".join(f"{float(lr):g}: {score(v[split])}" for lr, v in sorted(r["ft"]["by_lr"].items(), key=lambda kv: float(kv[0])))])  # fmt: skip
     lines = table(["task", "seed", "split", "prompt", "full fine-tuning", "PGT", "PGT − FT [95% CI]",
                    "PGT vs FT (relative)"], body)  # fmt: skip
     lines += ["", "Full fine-tuning at every learning rate of its grid (eval seeds, for the dependence only;",

@@ -3,7 +3,8 @@
 One iteration from the prompt, so every loss sees exactly the same rollouts and pairs (same
 seeds, same g_ref). Every loss gets the same two-step sweep, scored by the final goal's success
 on fresh validation seeds: the learning rate over the goal grid at the middle of the loss's own
-grid, then its own parameter (DPO's β, IPO's τ, SLiC's margin δ) at the chosen rate. The
+grid (extended past an edge it chooses, as every learning-rate sweep is), then its own parameter
+(DPO's β, IPO's τ, SLiC's margin δ) at the chosen rate. The
 adapter's default learning rate was measured with DPO, so sweeping it keeps that from
 favouring DPO.
 """
@@ -16,8 +17,11 @@ from typing import Any
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.plots import bars
-from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage
+from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage, lr_sweep
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
+
+#: the losses in the table's column order (a result read back from JSON has its keys sorted)
+LOSSES: tuple[str, ...] = ("dpo", "ipo", "slic")
 
 
 def grid(runner: Runner) -> dict[str, list[dict[str, Any]]]:
@@ -28,12 +32,13 @@ def grid(runner: Runner) -> dict[str, list[dict[str, Any]]]:
 
 def sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str,
           points: list[dict[str, Any]]) -> dict[str, Any]:
-    """The learning rate at the middle point, then the point at the chosen rate (5 runs for 3 x 3)."""
+    """The learning rate at the middle point, then the point at the chosen rate (5 runs for 3 x 3,
+    more where the rate's grid is extended past an edge)."""
     def run(lr: float, point: dict[str, Any]) -> dict[str, Any]:
         return runner.goal_cell(cells, task, seed, loss=loss, iterations=1, lr=lr, **point)
 
     middle = points[len(points) // 2]
-    by_lr = [run(lr, middle) for lr in runner.cfg.goal_lrs]
+    by_lr = lr_sweep(lambda lr: run(lr, middle), runner.cfg.goal_lrs)
     lr = best_of_sweep(by_lr)["lr"]
     by_point = [run(lr, p) for p in points]
     chosen = best_of_sweep(by_point)
@@ -62,13 +67,14 @@ def render(result: dict[str, Any]) -> list[str]:
     for r in result["rows"]:
         for split in r["prompt"]:
             cells = [f"{score(v['final'][split])} ({', '.join(f'{k} {x:g}' for k, x in v['chosen'].items())})"
-                     for v in r["losses"].values()]  # fmt: skip
+                     for v in (r["losses"][k] for k in LOSSES)]  # fmt: skip
             d = r["losses"]
             body.append([r["task"], r["seed"], split, score(r["prompt"][split]), *cells,
                          diff_text(diff(d["ipo"]["final"][split], d["dpo"]["final"][split])),
                          diff_text(diff(d["slic"]["final"][split], d["dpo"]["final"][split]))])  # fmt: skip
     lines = ["After 1 iteration, on identical rollouts and pairs. Each loss's learning rate and own parameter come",
-             "from the same two-step sweep (the rate at the middle of its grid, then the parameter at that rate).", ""]
+             "from the same two-step sweep (the rate at the middle of its grid, extended past an edge it chooses, then",
+             "the parameter at that rate).", ""]
     lines += table(["task", "seed", "split", "prompt", "DPO", "IPO", "SLiC-HF", "IPO − DPO", "SLiC − DPO"], body)
     lines += ["", "Sweeps (final success on the sweep's validation seeds):", ""]
     lines += table(["task", "seed", "loss", "lr → sweep score (at)", "setting → sweep score (at the chosen lr)"],

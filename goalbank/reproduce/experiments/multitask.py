@@ -22,9 +22,9 @@ from goalbank.errors import NoPreferenceSignalError
 from goalbank.fileio import stable_digest
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
-from goalbank.reproduce.experiments.weights_baselines import method_choice, pgt_choice
+from goalbank.reproduce.experiments.weights_baselines import goal_sweep, method_choice, sweep_text
 from goalbank.reproduce.plots import bars
-from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage
+from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage, lr_sweep
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
 
@@ -50,26 +50,32 @@ def mtl_run(runner: Runner, seed: int, lr: float) -> dict[str, Any]:
 
 
 def mtl_cell(runner: Runner, cells: CellStore, seed: int, lr: float) -> dict[str, Any]:
-    # the key names the data rule, which changed (every task now holds out its pairs): older cells never match
-    key = ("mtl", seed, lr, stable_digest([runner.tasks_digest(runner.cfg.multitask_tasks), "each task holds out pairs"]))
+    # the key names the data rule, which changed (every task now holds out its pairs), and every task's
+    # resolved tuning config: older cells never match
+    tasks = runner.cfg.multitask_tasks
+    configs = [runner.tune_config(runner.spec(t), seed).to_dict() for t in tasks]
+    key = ("mtl", seed, lr, stable_digest([runner.tasks_digest(tasks), "each task holds out pairs", configs]))
     return cells.get(key, lambda: mtl_run(runner, seed, lr))
 
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     c = runner.cfg
-    rows, against = [], []
+    rows, against, mtl_sweeps = [], [], {}
     for seed in c.seeds:
-        mtl = best_of_sweep([mtl_cell(runner, cells, seed, lr) for lr in c.weight_lrs])
+        mtl_runs = lr_sweep(lambda lr, seed=seed: mtl_cell(runner, cells, seed, lr), c.weight_lrs)
+        mtl = best_of_sweep(mtl_runs)
+        mtl_sweeps[str(seed)] = {str(r["lr"]): r["sweep_score"] for r in mtl_runs}
         for task in c.multitask_tasks:
-            pgt = pgt_choice(runner, cells, task, seed)
+            pgt_sweep = goal_sweep(runner, cells, task, seed, "dpo")
+            pgt = pgt_sweep["chosen"]
             ens = method_choice(runner, cells, task, seed, "full", c.weight_lrs)
             final = final_stage(pgt)
             rows.append({"task": task, "seed": seed, "pretrained": pgt["stages"]["prompt"], "ensemble": ens["final"],
                          "ensemble_lr": ens["lr"], "mtl": mtl["final"][task], "mtl_lr": mtl["lr"], "pgt": final,
-                         "pgt_lr": pgt["lr"]})  # fmt: skip
+                         "pgt_lr": pgt["lr"], "sweeps": {"ensemble": ens["sweep"], "PGT": pgt_sweep["sweep"]}})  # fmt: skip
             against += [diff(final[s], mtl["final"][task][s]) for s in final]
             against += [diff(final[s], ens["final"][s]) for s in final]
-    return {"rows": rows, "verdicts": [verdict("PGT is close to multi-task learning and an ensemble of single-task "
+    return {"rows": rows, "mtl_sweeps": mtl_sweeps, "verdicts": [verdict("PGT is close to multi-task learning and an ensemble of single-task "
                                                "fine-tunes (never significantly worse)", against, kind="matches").to_dict()]}  # fmt: skip
 
 
@@ -78,7 +84,13 @@ def render(result: dict[str, Any]) -> list[str]:
              f"{score(r['mtl'][s])} (lr {r['mtl_lr']:g})", score(r["pgt"][s]), diff_text(diff(r["pgt"][s], r["mtl"][s])),
              diff_text(diff(r["pgt"][s], r["ensemble"][s]))]
             for r in result["rows"] for s in r["pgt"]]  # fmt: skip
-    return table(["task", "seed", "split", "pretrained", "ensemble", "MTL", "PGT", "PGT − MTL", "PGT − ensemble"], body)
+    lines = table(["task", "seed", "split", "pretrained", "ensemble", "MTL", "PGT", "PGT − MTL", "PGT − ensemble"], body)
+    lines += ["", "Learning-rate sweeps (final success on the sweep's validation seeds, MTL's averaged over its tasks;",
+              "a grid is extended past an edge its sweep chooses):", ""]
+    sweeps = [[f"all {len(result['rows']) // max(len(result.get('mtl_sweeps', {})), 1)} tasks", seed, "MTL", sweep_text(s)]
+              for seed, s in result.get("mtl_sweeps", {}).items()]
+    sweeps += [[r["task"], r["seed"], k, sweep_text(s)] for r in result["rows"] for k, s in r.get("sweeps", {}).items()]
+    return lines + table(["task", "seed", "method", "lr → sweep score"], sweeps)
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:

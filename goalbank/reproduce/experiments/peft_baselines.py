@@ -12,7 +12,7 @@ from typing import Any
 from goalbank.baselines.peft_weights import PEFT_METHODS
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
-from goalbank.reproduce.experiments.weights_baselines import method_choice, pgt_choice
+from goalbank.reproduce.experiments.weights_baselines import goal_sweep, method_choice, sweep_text
 from goalbank.reproduce.plots import bars
 from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
@@ -22,14 +22,25 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, against = [], []
     for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
-            pgt = pgt_choice(runner, cells, task, seed)
+            pgt_sweep = goal_sweep(runner, cells, task, seed, "dpo")
+            pgt = pgt_sweep["chosen"]
             methods = {m: method_choice(runner, cells, task, seed, m, runner.cfg.peft_lrs) for m in PEFT_METHODS}
             final = final_stage(pgt)
             rows.append({"task": task, "seed": seed, "prompt": pgt["stages"]["prompt"], "pgt": final,
-                         "pgt_lr": pgt["lr"], "pgt_parameters": pgt["trainable_parameters"], "methods": methods})  # fmt: skip
+                         "pgt_lr": pgt["lr"], "pgt_parameters": pgt["trainable_parameters"], "pgt_sweep": pgt_sweep["sweep"],
+                         "methods": methods})  # fmt: skip
             against += [diff(final[s], m["final"][s]) for m in methods.values() for s in final]
     return {"rows": rows, "verdicts": [verdict("PGT is competitive with LoRA, BitFit and VeRA (never significantly "
                                                "worse)", against, kind="matches").to_dict()]}  # fmt: skip
+
+
+NAMES = {"lora": "LoRA", "bitfit": "BitFit", "vera": "VeRA"}
+
+
+def _methods(row: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    """A row's methods by name, in PEFT_METHODS' order: a result read back from JSON has its keys
+    sorted, so the columns must never follow the dict's own order."""
+    return [(NAMES[m], row["methods"][m]) for m in PEFT_METHODS]
 
 
 def render(result: dict[str, Any]) -> list[str]:
@@ -37,21 +48,25 @@ def render(result: dict[str, Any]) -> list[str]:
     for r in result["rows"]:
         for split in r["pgt"]:
             body.append([r["task"], r["seed"], split, score(r["prompt"][split]),
-                         *[f"{score(m['final'][split])} (lr {m['lr']:g})" for m in r["methods"].values()],
+                         *[f"{score(m['final'][split])} (lr {m['lr']:g})" for _, m in _methods(r)],
                          score(r["pgt"][split]),
-                         *[diff_text(diff(r["pgt"][split], m["final"][split])) for m in r["methods"].values()]])  # fmt: skip
-    names = [m.replace("lora", "LoRA").replace("bitfit", "BitFit").replace("vera", "VeRA") for m in PEFT_METHODS]
+                         *[diff_text(diff(r["pgt"][split], m["final"][split])) for _, m in _methods(r)]])  # fmt: skip
+    names = [NAMES[m] for m in PEFT_METHODS]
     lines = table(["task", "seed", "split", "prompt", *names, "PGT", *[f"PGT − {n}" for n in names]], body)
     if result["rows"]:
         r = result["rows"][0]
         lines += ["", "Trainable parameters: " + ", ".join(
-            [f"{n} {m['parameters']:,}" for n, m in zip(names, r["methods"].values(), strict=True)]
-            + [f"PGT {r['pgt_parameters']:,}"]) + "."]  # fmt: skip
+            [f"{n} {m['parameters']:,}" for n, m in _methods(r)] + [f"PGT {r['pgt_parameters']:,}"]) + "."]  # fmt: skip
+    lines += ["", "Learning-rate sweeps (final success on the sweep's validation seeds; a grid is extended past an",
+              "edge its sweep chooses):", ""]
+    lines += table(["task", "seed", "method", "lr → sweep score"],
+                   [[r["task"], r["seed"], n, sweep_text(m["sweep"])] for r in result["rows"] for n, m in _methods(r)]
+                   + [[r["task"], r["seed"], "PGT", sweep_text(r.get("pgt_sweep", {}))] for r in result["rows"]])  # fmt: skip
     return lines
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
-    groups = {f"{r['task']} s{r['seed']} {s}": {**{k: m["final"][s] for k, m in r["methods"].items()}, "PGT": r["pgt"][s]}
+    groups = {f"{r['task']} s{r['seed']} {s}": {**{n: m["final"][s] for n, m in _methods(r)}, "PGT": r["pgt"][s]}
               for r in result["rows"] for s in r["pgt"]}  # fmt: skip
     return bars(groups, path)
 
