@@ -87,8 +87,7 @@ def render(result: dict[str, Any]) -> list[str]:
     lines = table(["task", "seed", "split", "pretrained", "ensemble", "MTL", "PGT", "PGT − MTL", "PGT − ensemble"], body)
     lines += ["", "Learning-rate sweeps (final success on the sweep's validation seeds, MTL's averaged over its tasks;",
               "a grid is extended past an edge its sweep chooses):", ""]
-    sweeps = [[f"all {len(result['rows']) // max(len(result.get('mtl_sweeps', {})), 1)} tasks", seed, "MTL", sweep_text(s)]
-              for seed, s in result.get("mtl_sweeps", {}).items()]
+    sweeps = [["every task", seed, "MTL", sweep_text(s)] for seed, s in result.get("mtl_sweeps", {}).items()]
     sweeps += [[r["task"], r["seed"], k, sweep_text(s)] for r in result["rows"] for k, s in r.get("sweeps", {}).items()]
     return lines + table(["task", "seed", "method", "lr → sweep score"], sweeps)
 
