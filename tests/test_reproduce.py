@@ -4,6 +4,7 @@ the pieces its baselines rest on (PEFT injection, verdicts)."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import re
@@ -344,7 +345,7 @@ def test_every_loss_sweeps_its_learning_rate_then_its_own_parameter_at_the_chose
     calls: list[tuple[float, float]] = []
 
     class FakeRunner:
-        cfg = ReproduceConfig()
+        cfg = dataclasses.replace(ReproduceConfig(), goal_lrs=(1e-3, 3e-3, 1e-2))
 
         def goal_cell(self, cells, task, seed, loss, iterations, lr, ipo_tau):
             assert loss == "ipo" and iterations == 1

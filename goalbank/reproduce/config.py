@@ -51,7 +51,9 @@ class ReproduceConfig:
     sweep_episodes: int = 500  # fresh validation seeds that pick each method's hyperparameters
     envs: int = 64
     # hyperparameter grids: every method's grid is searched the same way (final goal on sweep seeds)
-    goal_lrs: tuple[float, ...] = (1e-3, 3e-3, 1e-2)
+    # a goal's grid reaches 3e-2: BC on positives peaked there on the tasks where the edge step
+    # reached it (0.97 against 0.57 at 1e-2 on validation seeds), a dip at 1e-2 hid it elsewhere
+    goal_lrs: tuple[float, ...] = (1e-3, 3e-3, 1e-2, 3e-2)
     weight_lrs: tuple[float, ...] = (1e-5, 1e-4, 1e-3)
     peft_lrs: tuple[float, ...] = (1e-4, 1e-3, 1e-2)
     betas: tuple[float, ...] = (0.1, 0.6, 2.0)

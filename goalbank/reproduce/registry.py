@@ -29,12 +29,12 @@ RUN_ORDER: tuple[str, ...] = (
     "gain_table",  # 24 runs of 3 iterations, 12 canonical-phrase scores
     "prompt_robustness",  # 20 runs and their prompts' validation scores
     "sample_efficiency",  # 24 runs of 1 iteration
-    "dpo_vs_bc",  # 36 runs, 6 shared with the gain table
+    "dpo_vs_bc",  # 48 runs, 6 shared with the gain table
     "finetune_ood",  # 18 fine-tuning runs; PGT's are dpo_vs_bc's
-    "loss_ablation",  # 90 runs of 1 iteration (5 per loss, task and seed)
-    "continual",  # 36 sequences of 3 one-iteration stages
+    "loss_ablation",  # 108 runs of 1 iteration (6 per loss, task and seed)
+    "continual",  # 38 sequences of 3 one-iteration stages
     "peft_baselines",  # 54 runs (LoRA, BitFit, VeRA)
-    "multitask",  # 6 six-task fine-tunes, 18 more single-task fine-tunes, 12 more PGT runs
+    "multitask",  # 6 six-task fine-tunes, 18 more single-task fine-tunes, 24 more PGT runs
 )
 
 

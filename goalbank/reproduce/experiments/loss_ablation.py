@@ -32,8 +32,8 @@ def grid(runner: Runner) -> dict[str, list[dict[str, Any]]]:
 
 def sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str,
           points: list[dict[str, Any]]) -> dict[str, Any]:
-    """The learning rate at the middle point, then the point at the chosen rate (5 runs for 3 x 3,
-    more where the rate's grid is extended past an edge)."""
+    """The learning rate at the middle point, then the point at the chosen rate (one run per rate
+    and per other point: 6 for the default grids, more where the rate's grid steps past an edge)."""
     def run(lr: float, point: dict[str, Any]) -> dict[str, Any]:
         return runner.goal_cell(cells, task, seed, loss=loss, iterations=1, lr=lr, **point)
 
