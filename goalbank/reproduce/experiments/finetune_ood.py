@@ -12,7 +12,7 @@ from typing import Any
 
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
-from goalbank.reproduce.experiments.weights_baselines import method_choice, pgt_choice
+from goalbank.reproduce.experiments.weights_baselines import by_rate, method_choice, pgt_choice
 from goalbank.reproduce.plots import bars
 from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, relative, score, table, verdict
@@ -40,7 +40,7 @@ def render(result: dict[str, Any]) -> list[str]:
                          f"{score(ft)} (lr {r['ft']['lr']:g})", f"{score(r['pgt'][split])} (lr {r['pgt_lr']:g})",
                          diff_text(diff(r["pgt"][split], ft)), relative(ft, r["pgt"][split])])  # fmt: skip
             sweep.append([r["task"], r["seed"], split,
-                          ", ".join(f"{float(lr):g}: {score(v[split])}" for lr, v in sorted(r["ft"]["by_lr"].items(), key=lambda kv: float(kv[0])))])  # fmt: skip
+                          ", ".join(f"{lr:g}: {score(v[split])}" for lr, v in by_rate(r["ft"]["by_lr"]))])  # fmt: skip
     lines = table(["task", "seed", "split", "prompt", "full fine-tuning", "PGT", "PGT − FT [95% CI]",
                    "PGT vs FT (relative)"], body)  # fmt: skip
     lines += ["", "Full fine-tuning at every learning rate of its grid (eval seeds, for the dependence only;",

@@ -22,9 +22,14 @@ def pgt_choice(runner: Runner, cells: CellStore, task: str, seed: int) -> dict[s
     return goal_sweep(runner, cells, task, seed, "dpo")["chosen"]
 
 
+def by_rate(by_lr: dict[str, Any]) -> list[tuple[float, Any]]:
+    """A dict keyed by learning rate (as text, as JSON keeps it), in rate order."""
+    return sorted((float(lr), v) for lr, v in by_lr.items())
+
+
 def sweep_text(sweep: dict[str, float]) -> str:
     """A sweep as the report prints it: each learning rate and its score on the sweep seeds."""
-    return ", ".join(f"{float(lr):g}: {s:.3f}" for lr, s in sorted(sweep.items(), key=lambda kv: float(kv[0])))
+    return ", ".join(f"{lr:g}: {s:.3f}" for lr, s in by_rate(sweep))
 
 
 def method_choice(runner: Runner, cells: CellStore, task: str, seed: int, method: str,
@@ -36,4 +41,4 @@ def method_choice(runner: Runner, cells: CellStore, task: str, seed: int, method
             "by_lr": {str(r["lr"]): final_stage(r) for r in runs}}  # fmt: skip
 
 
-__all__ = ["goal_sweep", "method_choice", "pgt_choice", "sweep_text"]
+__all__ = ["by_rate", "goal_sweep", "method_choice", "pgt_choice", "sweep_text"]
