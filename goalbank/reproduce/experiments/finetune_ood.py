@@ -12,7 +12,7 @@ from typing import Any
 
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
-from goalbank.reproduce.experiments.weights_baselines import by_rate, method_choice, pgt_choice
+from goalbank.reproduce.experiments.weights_baselines import by_rate, method_choice, pgt_sweep
 from goalbank.reproduce.plots import bars
 from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, relative, score, table, verdict
@@ -22,7 +22,7 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, ood = [], []
     for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
-            pgt = pgt_choice(runner, cells, task, seed)
+            pgt = pgt_sweep(runner, cells, task, seed)["chosen"]
             ft = method_choice(runner, cells, task, seed, "full", runner.cfg.weight_lrs)
             rows.append({"task": task, "seed": seed, "prompt": pgt["stages"]["prompt"], "pgt": final_stage(pgt),
                          "pgt_lr": pgt["lr"], "ft": ft})  # fmt: skip

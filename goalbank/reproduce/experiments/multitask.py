@@ -22,7 +22,12 @@ from goalbank.errors import NoPreferenceSignalError
 from goalbank.fileio import stable_digest
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
-from goalbank.reproduce.experiments.weights_baselines import goal_sweep, method_choice, sweep_text
+from goalbank.reproduce.experiments.weights_baselines import (
+    method_choice,
+    pgt_sweep,
+    sweep_scores,
+    sweep_text,
+)
 from goalbank.reproduce.plots import bars
 from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage, lr_sweep
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
@@ -64,15 +69,15 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     for seed in c.seeds:
         mtl_runs = lr_sweep(lambda lr, seed=seed: mtl_cell(runner, cells, seed, lr), c.weight_lrs)
         mtl = best_of_sweep(mtl_runs)
-        mtl_sweeps[str(seed)] = {str(r["lr"]): r["sweep_score"] for r in mtl_runs}
+        mtl_sweeps[str(seed)] = sweep_scores(mtl_runs)
         for task in c.multitask_tasks:
-            pgt_sweep = goal_sweep(runner, cells, task, seed, "dpo")
-            pgt = pgt_sweep["chosen"]
+            pgt_runs = pgt_sweep(runner, cells, task, seed)
+            pgt = pgt_runs["chosen"]
             ens = method_choice(runner, cells, task, seed, "full", c.weight_lrs)
             final = final_stage(pgt)
             rows.append({"task": task, "seed": seed, "pretrained": pgt["stages"]["prompt"], "ensemble": ens["final"],
                          "ensemble_lr": ens["lr"], "mtl": mtl["final"][task], "mtl_lr": mtl["lr"], "pgt": final,
-                         "pgt_lr": pgt["lr"], "sweeps": {"ensemble": ens["sweep"], "PGT": pgt_sweep["sweep"]}})  # fmt: skip
+                         "pgt_lr": pgt["lr"], "sweeps": {"ensemble": ens["sweep"], "PGT": pgt_runs["sweep"]}})  # fmt: skip
             against += [diff(final[s], mtl["final"][task][s]) for s in final]
             against += [diff(final[s], ens["final"][s]) for s in final]
     return {"rows": rows, "mtl_sweeps": mtl_sweeps, "verdicts": [verdict("PGT is close to multi-task learning and an ensemble of single-task "

@@ -12,7 +12,7 @@ from typing import Any
 from goalbank.baselines.peft_weights import PEFT_METHODS
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
-from goalbank.reproduce.experiments.weights_baselines import goal_sweep, method_choice, sweep_text
+from goalbank.reproduce.experiments.weights_baselines import method_choice, pgt_sweep, sweep_text
 from goalbank.reproduce.plots import bars
 from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
@@ -22,12 +22,12 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, against = [], []
     for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
-            pgt_sweep = goal_sweep(runner, cells, task, seed, "dpo")
-            pgt = pgt_sweep["chosen"]
+            pgt_runs = pgt_sweep(runner, cells, task, seed)
+            pgt = pgt_runs["chosen"]
             methods = {m: method_choice(runner, cells, task, seed, m, runner.cfg.peft_lrs) for m in PEFT_METHODS}
             final = final_stage(pgt)
             rows.append({"task": task, "seed": seed, "prompt": pgt["stages"]["prompt"], "pgt": final,
-                         "pgt_lr": pgt["lr"], "pgt_parameters": pgt["trainable_parameters"], "pgt_sweep": pgt_sweep["sweep"],
+                         "pgt_lr": pgt["lr"], "pgt_parameters": pgt["trainable_parameters"], "pgt_sweep": pgt_runs["sweep"],
                          "methods": methods})  # fmt: skip
             against += [diff(final[s], m["final"][s]) for m in methods.values() for s in final]
     return {"rows": rows, "verdicts": [verdict("PGT is competitive with LoRA, BitFit and VeRA (never significantly "

@@ -12,14 +12,20 @@ from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage, lr_sweep
 
 
+def sweep_scores(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """Each run's score on the sweep seeds, keyed by its learning rate (as text, as JSON keeps it)."""
+    return {str(r["lr"]): r["sweep_score"] for r in runs}
+
+
 def goal_sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str, **over: Any) -> dict[str, Any]:
     """The goal method's runs over the learning-rate grid, and the sweep's choice."""
     runs = lr_sweep(lambda lr: runner.goal_cell(cells, task, seed, loss=loss, lr=lr, **over), runner.cfg.goal_lrs)
-    return {"sweep": {str(r["lr"]): r["sweep_score"] for r in runs}, "chosen": best_of_sweep(runs)}
+    return {"sweep": sweep_scores(runs), "chosen": best_of_sweep(runs)}
 
 
-def pgt_choice(runner: Runner, cells: CellStore, task: str, seed: int) -> dict[str, Any]:
-    return goal_sweep(runner, cells, task, seed, "dpo")["chosen"]
+def pgt_sweep(runner: Runner, cells: CellStore, task: str, seed: int) -> dict[str, Any]:
+    """PGT's sweep (DPO on the goal), the one every comparison with a weight method shares."""
+    return goal_sweep(runner, cells, task, seed, "dpo")
 
 
 def by_rate(by_lr: dict[str, Any]) -> list[tuple[float, Any]]:
@@ -37,8 +43,8 @@ def method_choice(runner: Runner, cells: CellStore, task: str, seed: int, method
     runs = lr_sweep(lambda lr: runner.weights_cell(cells, task, seed, method, lr), lrs)
     chosen = best_of_sweep(runs)
     return {"final": final_stage(chosen), "lr": chosen["lr"], "parameters": chosen["trainable_parameters"],
-            "sweep": {str(r["lr"]): r["sweep_score"] for r in runs},
+            "sweep": sweep_scores(runs),
             "by_lr": {str(r["lr"]): final_stage(r) for r in runs}}  # fmt: skip
 
 
-__all__ = ["by_rate", "goal_sweep", "method_choice", "pgt_choice", "sweep_text"]
+__all__ = ["by_rate", "goal_sweep", "method_choice", "pgt_sweep", "sweep_scores", "sweep_text"]
