@@ -22,6 +22,8 @@ from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
 #: the losses in the table's column order (a result read back from JSON has its keys sorted)
 LOSSES: tuple[str, ...] = ("dpo", "ipo", "slic")
+#: each loss as the table and the figure name it
+NAMES: dict[str, str] = {"dpo": "DPO", "ipo": "IPO", "slic": "SLiC-HF"}
 
 
 def grid(runner: Runner) -> dict[str, list[dict[str, Any]]]:
@@ -75,13 +77,13 @@ def render(result: dict[str, Any]) -> list[str]:
     lines = ["After 1 iteration, on identical rollouts and pairs. Each loss's learning rate and own parameter come",
              "from the same two-step sweep (the rate at the middle of its grid, extended past an edge it chooses, then",
              "the parameter at that rate).", ""]
-    lines += table(["task", "seed", "split", "prompt", "DPO", "IPO", "SLiC-HF", "IPO − DPO", "SLiC − DPO"], body)
+    lines += table(["task", "seed", "split", "prompt", *(NAMES[k] for k in LOSSES), "IPO − DPO", "SLiC − DPO"], body)
     lines += ["", "Sweeps (final success on the sweep's validation seeds):", ""]
     lines += table(["task", "seed", "loss", "lr → sweep score (at)", "setting → sweep score (at the chosen lr)"],
-                   [[r["task"], r["seed"], loss,
+                   [[r["task"], r["seed"], NAMES[loss],
                      ", ".join(f"{lr:g}: {s:.3f}" for lr, s in v.get("lr_sweep", [])) + f" ({_point(v.get('lr_sweep_at', {}))})",
                      ", ".join(f"{_point(p)}: {s:.3f}" for p, s in v["sweep"])]
-                    for r in result["rows"] for loss, v in r["losses"].items()])  # fmt: skip
+                    for r in result["rows"] for loss, v in ((k, r["losses"][k]) for k in LOSSES)])  # fmt: skip
     return lines
 
 
@@ -91,7 +93,7 @@ def _point(p: dict[str, Any]) -> str:
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
     groups = {f"{r['task']} s{r['seed']} {s}": {"prompt": r["prompt"][s],
-              **{k.upper(): v["final"][s] for k, v in r["losses"].items()}}
+              **{NAMES[k]: r["losses"][k]["final"][s] for k in LOSSES}}
               for r in result["rows"] for s in r["prompt"]}  # fmt: skip
     return bars(groups, path)
 
