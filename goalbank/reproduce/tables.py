@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -13,6 +13,12 @@ from goalbank.stats import mean_ci, paired_diff_ci, paired_test, relative_improv
 
 def arr(values: Sequence[float]) -> np.ndarray:
     return np.asarray(values, dtype=float)
+
+
+def in_order(by_key: dict[str, Any], keys: Iterable[str]) -> list[tuple[str, Any]]:
+    """`by_key`'s items in the order of `keys` (those it has): a result read back from JSON has its
+    keys sorted, so a table must never follow a dict's own order."""
+    return [(k, by_key[k]) for k in keys if k in by_key]
 
 
 def score(values: Sequence[float]) -> str:
@@ -96,4 +102,4 @@ def table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
     return out
 
 
-__all__ = ["Verdict", "arr", "diff", "diff_text", "pooled", "relative", "score", "sign", "table", "verdict"]
+__all__ = ["Verdict", "arr", "diff", "diff_text", "in_order", "pooled", "relative", "score", "sign", "table", "verdict"]

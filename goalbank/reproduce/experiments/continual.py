@@ -21,15 +21,10 @@ from goalbank.reproduce.continual_runs import pgt_cell, weights_cell
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.plots import heatmaps
 from goalbank.reproduce.runs import Runner, best_of_sweep, lr_sweep
-from goalbank.reproduce.tables import diff, diff_text, table, verdict
+from goalbank.reproduce.tables import diff, diff_text, in_order, table, verdict
 from goalbank.stats import mean_ci
 
 NAMES = {"pgt": "PGT (goalbank)", "ncl": "NCL", "ewc": "EWC", "er": "ER", "kd": "KD"}
-
-
-def in_order(by_method: dict[str, Any]) -> list[tuple[str, Any]]:
-    """Methods in NAMES' order, PGT first: a result read back from JSON has its keys sorted."""
-    return [(k, by_method[k]) for k in NAMES if k in by_method]
 
 
 def matrix(run: dict[str, Any], split: str) -> CLMatrix:
@@ -91,7 +86,7 @@ def render(result: dict[str, Any]) -> list[str]:
     for r in result["rows"]:
         for split in r["summary"]["pgt"]:
             body = []
-            for k, s in in_order(r["summary"]):
+            for k, s in in_order(r["summary"], NAMES):
                 forget = "; ".join(f"{t} {_e(f)}" for t, f in s[split]["forgetting"].items())
                 bwt = s[split]["bwt"]
                 body.append([NAMES[k], forget or "-", _e(bwt) if bwt else "-", _e(s[split]["average_final_ci"])])
@@ -99,17 +94,17 @@ def render(result: dict[str, Any]) -> list[str]:
             lines += [*table(["method", "forgetting [95% CI]", "BWT", "final average"], body), ""]
             tasks = r["summary"]["pgt"][split]["tasks"]
             mat = []
-            for k, s in in_order(r["summary"]):
+            for k, s in in_order(r["summary"], NAMES):
                 for i, row in enumerate(s[split]["matrix"]):
                     mat.append([NAMES[k], f"after {tasks[i]}", *[f"{e['mean']:.3f}" for e in row]])
             lines += [*table(["method", "stage", *tasks], mat), ""]
             vs = [[NAMES[m], "; ".join(f"{t} {diff_text(d)}" for t, d in a[split]["forgetting"].items()) or "-",
-                   diff_text(a[split]["final_average"])] for m, a in in_order(r.get("against_pgt", {}))]  # fmt: skip
+                   diff_text(a[split]["final_average"])] for m, a in in_order(r.get("against_pgt", {}), NAMES)]  # fmt: skip
             if vs:
                 lines += [f"Seed {r['seed']}, {split}, paired on the evaluation episodes:", ""]
                 lines += [*table(["baseline", "its forgetting − PGT's [95% CI]", "PGT − its final average"], vs), ""]
         lines += [f"Seed {r['seed']} sweeps (mean final success on validation seeds): " + "; ".join(
-            f"{NAMES[k]} " + ", ".join(f"{x:g}: {v:.3f}" for x, v in pts) for k, pts in in_order(r["sweeps"]))
+            f"{NAMES[k]} " + ", ".join(f"{x:g}: {v:.3f}" for x, v in pts) for k, pts in in_order(r["sweeps"], NAMES))
             + " (PGT and NCL: learning rate; EWC, ER, KD: λ at NCL's chosen learning rate).", ""]  # fmt: skip
     return lines
 
@@ -117,7 +112,7 @@ def render(result: dict[str, Any]) -> list[str]:
 def plot(result: dict[str, Any], path: Path) -> Path | None:
     r = result["rows"][0]
     split = next(iter(r["summary"]["pgt"]))
-    return heatmaps({NAMES[k]: s[split] for k, s in in_order(r["summary"])}, path)
+    return heatmaps({NAMES[k]: s[split] for k, s in in_order(r["summary"], NAMES)}, path)
 
 
 EXPERIMENT = Experiment(

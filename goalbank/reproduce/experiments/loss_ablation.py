@@ -18,9 +18,9 @@ from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.plots import bars
 from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage, lr_sweep
-from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
+from goalbank.reproduce.tables import diff, diff_text, in_order, score, table, verdict
 
-#: the losses in the table's column order (a result read back from JSON has its keys sorted)
+#: the losses in the table's column order (`in_order`: a result read back from JSON has its keys sorted)
 LOSSES: tuple[str, ...] = ("dpo", "ipo", "slic")
 #: each loss as the table and the figure name it
 NAMES: dict[str, str] = {"dpo": "DPO", "ipo": "IPO", "slic": "SLiC-HF"}
@@ -69,7 +69,7 @@ def render(result: dict[str, Any]) -> list[str]:
     for r in result["rows"]:
         for split in r["prompt"]:
             cells = [f"{score(v['final'][split])} ({', '.join(f'{k} {x:g}' for k, x in v['chosen'].items())})"
-                     for v in (r["losses"][k] for k in LOSSES)]  # fmt: skip
+                     for _, v in in_order(r["losses"], LOSSES)]  # fmt: skip
             d = r["losses"]
             body.append([r["task"], r["seed"], split, score(r["prompt"][split]), *cells,
                          diff_text(diff(d["ipo"]["final"][split], d["dpo"]["final"][split])),
@@ -83,7 +83,7 @@ def render(result: dict[str, Any]) -> list[str]:
                    [[r["task"], r["seed"], NAMES[loss],
                      ", ".join(f"{lr:g}: {s:.3f}" for lr, s in v.get("lr_sweep", [])) + f" ({_point(v.get('lr_sweep_at', {}))})",
                      ", ".join(f"{_point(p)}: {s:.3f}" for p, s in v["sweep"])]
-                    for r in result["rows"] for loss, v in ((k, r["losses"][k]) for k in LOSSES)])  # fmt: skip
+                    for r in result["rows"] for loss, v in in_order(r["losses"], LOSSES)])  # fmt: skip
     return lines
 
 
@@ -93,7 +93,7 @@ def _point(p: dict[str, Any]) -> str:
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
     groups = {f"{r['task']} s{r['seed']} {s}": {"prompt": r["prompt"][s],
-              **{NAMES[k]: r["losses"][k]["final"][s] for k in LOSSES}}
+              **{NAMES[k]: v["final"][s] for k, v in in_order(r["losses"], LOSSES)}}
               for r in result["rows"] for s in r["prompt"]}  # fmt: skip
     return bars(groups, path)
 
