@@ -60,7 +60,7 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
                 f = losses[loss]["final"]
                 verdicts_in[loss] += [diff(f[s], cell["prompt"][s]) for s in f]
             rows.append(cell)
-    return {"rows": rows, "verdicts": [verdict(f"{name.upper()} also improves on the prompt", d).to_dict()
+    return {"rows": rows, "verdicts": [verdict(f"{NAMES[name]} also improves on the prompt", d).to_dict()
                                        for name, d in verdicts_in.items()]}  # fmt: skip
 
 
@@ -100,5 +100,5 @@ def plot(result: dict[str, Any], path: Path) -> Path | None:
 
 EXPERIMENT = Experiment(
     name="loss_ablation", title="DPO, IPO and SLiC-HF on the same data",
-    claim="IPO and SLiC also work", run=run, render=render, plot=plot,
+    claim="IPO and SLiC-HF also work", run=run, render=render, plot=plot,
 )  # fmt: skip
