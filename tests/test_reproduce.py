@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import re
 import subprocess
@@ -469,3 +470,42 @@ def test_the_peft_table_labels_each_column_by_its_method_even_read_back_from_jso
     header, _, values = (line.split(" | ") for line in fresh[:3])
     assert values[header.index("LoRA")].startswith("0.250") and values[header.index("BitFit")].startswith("0.500")
     assert "LoRA 49,720, BitFit 1,415, VeRA 1,799, PGT 384." in "\n".join(fresh)
+
+
+def test_continual_reports_every_sweep_point_the_paper_s_final_table_and_a_final_average_verdict(monkeypatch) -> None:
+    """Run and render on synthetic sequences, read back as from results.json (sorted keys): tasks keep
+    their sequence order, each sweep point's forgetting is shown with the chosen one marked, and PGT's
+    final average is tested against each baseline as well as its forgetting."""
+    from types import SimpleNamespace
+
+    from goalbank.reproduce.experiments import continual
+
+    tasks, n = ["zeta", "alpha", "mid"], 40
+    ones, zeros, half = [1.0] * n, [0.0] * n, [1.0, 0.0] * (n // 2)
+
+    def sequence(method: str, lr: float, strength: float | None, forgets: bool, score: float) -> dict:
+        last = ones if method == "pgt" else zeros  # the weight methods never learn the last task
+        learned = [[ones, zeros, zeros], [half if forgets else ones, ones, zeros], [half if forgets else ones, ones, last]]
+        return {"method": method, "tasks": tasks, "lr": lr, "strength": strength, "sweep_score": score,
+                "matrix": {"id": learned, "ood": learned}}
+
+    def weights(runner, cells, seed, method, lr, strength):  # NCL: best at 1e-5, forgets at 1e-4; λ 1 is the regularisers' best
+        score = (lr == 1e-5) * 0.4 + 0.5 if method == "ncl" else (strength == 1.0) * 0.4 + 0.5
+        return sequence(method, lr, strength, forgets=method == "ncl" and lr == 1e-4, score=score)
+
+    def pgt(runner, cells, seed, lr):  # best at 3e-3, inside its grid
+        return sequence("pgt", lr, None, False, 1.0 - abs(math.log10(lr / 3e-3)))
+
+    monkeypatch.setattr(continual, "pgt_cell", pgt)
+    monkeypatch.setattr(continual, "weights_cell", weights)
+    cfg = SimpleNamespace(seeds=(0,), goal_lrs=(1e-3, 3e-3, 1e-2), weight_lrs=(1e-5, 1e-4, 1e-3), cl_strengths=(0.1, 1.0, 10.0))
+    result = json.loads(json.dumps(continual.run(SimpleNamespace(cfg=cfg), None), sort_keys=True))
+    text = "\n".join(continual.render(result))
+    assert "PGT lr 0.003, NCL lr 1e-05; EWC λ 1, ER λ 1, KD λ 1 (at NCL's rate)" in text
+    assert "zeta 0.500 ±" in text and "| NCL | lr 0.0001 | id | zeta 0.500" in text  # NCL's forgetting at an unchosen rate
+    assert "| NCL | lr 1e-05 (chosen) | id | zeta 0.000 ±0.000; alpha 0.000 ±0.000 |" in text
+    assert text.index("zeta 0.000") < text.index("alpha 0.000")  # the sequence's order, not the alphabet's
+    assert "| mid | id | 1.000 ±0.044 | 0.000 ±0.044 |" in text and "| average | id | 1.000 ±0.016 | 0.667 ±" in text
+    labels = {v["claim"]: v["label"] for v in result["verdicts"]}
+    assert labels["PGT forgets less than NCL"] == "not reproduced"  # the chosen NCL rate forgets nothing here
+    assert [v for c, v in labels.items() if c.startswith("PGT's final average beats NCL")] == ["reproduced"]

@@ -66,7 +66,8 @@ def finetune_stage(
         "n_rollouts": len(collected.trajectories),
         "n_success": int(sum(t.success for t in collected.trajectories)),
         "outcome": verdict.outcome,
-        "optimize": opt.summary(),
+        "optimize": opt.summary(),  # the held-out pairs' best epoch
+        "checkpoint_selection": verdict.selection,  # the epoch the validation seeds kept
     }
 
 

@@ -193,9 +193,12 @@ class Runner:
 
 
 def iteration_record(info: dict[str, Any]) -> dict[str, Any]:
-    """What a weight method's iteration used and did, kept in its cell so the data each method
-    saw can be audited (rollouts, successes, pairs) and a penalty's scale read off its loss."""
-    return {k: info[k] for k in ("n_rollouts", "n_success", "pairs", "outcome", "optimize") if k in info}
+    """What an iteration used and did, kept in its cell so the data each method saw can be audited
+    (rollouts, successes, pairs), a penalty's scale read off its loss, and the epoch the validation
+    seeds kept told from the held-out pairs' best (`optimize`). Cells written before 2026-12-21
+    21:30 UTC lack `checkpoint_selection`."""
+    keys = ("n_rollouts", "n_success", "pairs", "outcome", "optimize", "checkpoint_selection")
+    return {k: info[k] for k in keys if k in info}
 
 
 def final_stage(run: dict[str, Any]) -> dict[str, list[float]]:

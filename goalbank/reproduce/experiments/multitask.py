@@ -7,8 +7,8 @@
 * PGT: one goal per task on the frozen policy.
 
 Every method with the shared protocol and its learning rate from its grid (MTL's by the mean
-validation success over the tasks). The paper's claim is closeness, so the verdict asks that
-PGT is never significantly below either.
+validation success over the tasks). The paper's claim is closeness, so each verdict (one per
+comparator and split) asks that PGT is never significantly below it.
 """
 
 from __future__ import annotations
@@ -65,7 +65,8 @@ def mtl_cell(runner: Runner, cells: CellStore, seed: int, lr: float) -> dict[str
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     c = runner.cfg
-    rows, against, mtl_sweeps = [], [], {}
+    rows, mtl_sweeps = [], {}
+    against: dict[tuple[str, str], list[dict[str, Any]]] = {}  # (comparator, split) -> paired differences
     for seed in c.seeds:
         mtl_runs = lr_sweep(lambda lr, seed=seed: mtl_cell(runner, cells, seed, lr), c.weight_lrs)
         mtl = best_of_sweep(mtl_runs)
@@ -78,10 +79,14 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
             rows.append({"task": task, "seed": seed, "pretrained": pgt["stages"]["prompt"], "ensemble": ens["final"],
                          "ensemble_lr": ens["lr"], "mtl": mtl["final"][task], "mtl_lr": mtl["lr"], "pgt": final,
                          "pgt_lr": pgt["lr"], "sweeps": {"ensemble": ens["sweep"], "PGT": pgt_runs["sweep"]}})  # fmt: skip
-            against += [diff(final[s], mtl["final"][task][s]) for s in final]
-            against += [diff(final[s], ens["final"][s]) for s in final]
-    return {"rows": rows, "mtl_sweeps": mtl_sweeps, "verdicts": [verdict("PGT is close to multi-task learning and an ensemble of single-task "
-                                               "fine-tunes (never significantly worse)", against, kind="matches").to_dict()]}  # fmt: skip
+            for s in final:
+                against.setdefault(("MTL", s), []).append(diff(final[s], mtl["final"][task][s]))
+                against.setdefault(("the ensemble", s), []).append(diff(final[s], ens["final"][s]))
+    # one verdict per comparator and split: the paper finds PGT a little below MTL in distribution and
+    # above it out of it, which one pooled verdict would blur (chosen before any multi-task run existed)
+    return {"rows": rows, "mtl_sweeps": mtl_sweeps,
+            "verdicts": [verdict(f"PGT is close to {who}, {split} (never significantly worse)", d, kind="matches").to_dict()
+                         for (who, split), d in against.items()]}  # fmt: skip
 
 
 def render(result: dict[str, Any]) -> list[str]:

@@ -17,9 +17,12 @@ from goalbank.reproduce.plots import bars
 from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
+NAMES = {"lora": "LoRA", "bitfit": "BitFit", "vera": "VeRA"}
+
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
-    rows, against = [], []
+    rows: list[dict[str, Any]] = []
+    against: dict[str, list[dict[str, Any]]] = {m: [] for m in PEFT_METHODS}  # per method: paired differences
     for task in runner.cfg.compare_tasks:
         for seed in runner.cfg.seeds:
             pgt_runs = pgt_sweep(runner, cells, task, seed)
@@ -29,12 +32,11 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
             rows.append({"task": task, "seed": seed, "prompt": pgt["stages"]["prompt"], "pgt": final,
                          "pgt_lr": pgt["lr"], "pgt_parameters": pgt["trainable_parameters"], "pgt_sweep": pgt_runs["sweep"],
                          "methods": methods})  # fmt: skip
-            against += [diff(final[s], m["final"][s]) for m in methods.values() for s in final]
-    return {"rows": rows, "verdicts": [verdict("PGT is competitive with LoRA, BitFit and VeRA (never significantly "
-                                               "worse)", against, kind="matches").to_dict()]}  # fmt: skip
-
-
-NAMES = {"lora": "LoRA", "bitfit": "BitFit", "vera": "VeRA"}
+            for m, r in methods.items():
+                against[m] += [diff(final[s], r["final"][s]) for s in final]
+    # one verdict per method (chosen before any PEFT run existed): a pooled one would hide which method PGT trails
+    return {"rows": rows, "verdicts": [verdict(f"PGT is competitive with {NAMES[m]} (never significantly worse)", d,
+                                               kind="matches").to_dict() for m, d in against.items()]}  # fmt: skip
 
 
 def _methods(row: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
