@@ -206,9 +206,9 @@ def test_a_partial_report_names_what_has_not_run_and_sums_every_session_s_comput
 
     fake = Experiment("gain_table", "t", "c", run=run, render=lambda r: ["x"])
     reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)
-    first = json.loads((tmp_path / "results.json").read_text())["seconds"]["gain_table"]
+    first = json.loads((tmp_path / "results.json").read_text())["wall_s"]["gain_table"]
     reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)  # resumed: the same cells count once
-    assert json.loads((tmp_path / "results.json").read_text())["seconds"]["gain_table"] == first  # a read-back keeps it
+    assert json.loads((tmp_path / "results.json").read_text())["wall_s"]["gain_table"] == first  # a read-back keeps it
     report = (tmp_path / "report.md").read_text()
     assert f"gain_table {first:.0f} s" in report
     assert "summed over 2 runs" in report and "1.5 run-hours (each run's wall time) (per experiment" in report and "gain_table 1.5" in report
@@ -216,7 +216,7 @@ def test_a_partial_report_names_what_has_not_run_and_sums_every_session_s_comput
     assert "`gain_table`" not in not_run and "`dpo_vs_bc`" in not_run and "`multitask`" in not_run
 
 
-def test_an_experiment_only_ever_read_back_says_so_rather_than_0_s(tmp_path: Path) -> None:
+def test_an_experiment_only_ever_read_back_has_no_wall_time_rather_than_0_s(tmp_path: Path) -> None:
     from goalbank.reproduce.cells import CellStore
     from goalbank.reproduce.config import quick_config
     from goalbank.reproduce.experiment import Experiment
@@ -228,8 +228,8 @@ def test_an_experiment_only_ever_read_back_says_so_rather_than_0_s(tmp_path: Pat
     fake = Experiment("gain_table", "t", "c", run=lambda runner, cells: (cells.get(("run", 0), dict), {"rows": [], "verdicts": []})[1],
                       render=lambda r: ["x"])
     reproduce(tmp_path, quick_config(), [fake], "test", log=lambda m: None)
-    assert json.loads((tmp_path / "results.json").read_text())["seconds"] == {"gain_table": None}
-    assert "gain_table all read back" in (tmp_path / "report.md").read_text()
+    assert json.loads((tmp_path / "results.json").read_text())["wall_s"] == {}
+    assert "gain_table not recorded" in (tmp_path / "report.md").read_text()
 
 
 WORKER = """

@@ -25,7 +25,7 @@ from goalbank.reproduce.registry import EXPERIMENTS
 from goalbank.reproduce.runs import CELL_SCHEMA, Runner
 
 
-def header(cfg: ReproduceConfig, seconds: dict[str, float | None], compute: tuple[int, float] | None = None,
+def header(cfg: ReproduceConfig, wall: dict[str, float], finished: list[str], compute: tuple[int, float] | None = None,
            pending: list[str] | None = None, by_experiment: dict[str, float] | None = None) -> list[str]:
     """The protocol, the time spent, and which experiments have no result yet."""
     c = cfg
@@ -39,7 +39,7 @@ def header(cfg: ReproduceConfig, seconds: dict[str, float | None], compute: tupl
         f"half-width; differences are paired, with 95% CIs). Tuning seeds: {', '.join(map(str, c.seeds))}.", "",
         "Wall time of each experiment's last attempt that computed a run (runs read back from `cells/` cost "
         "nothing, and a resumed experiment's earlier sessions are not in it: the compute line counts them): "
-        + ", ".join(f"{k} {'all read back' if v is None else f'{v:.0f} s'}" for k, v in seconds.items()) + ".", "",
+        + ", ".join(f"{k} {f'{wall[k]:.0f} s' if k in wall else 'not recorded'}" for k in finished) + ".", "",
         *([f"Compute in the finished runs (each run's own `seconds`, summed over {compute[0]} runs in `cells/`, "
            f"across every session that resumed this folder): {compute[1] / 3600:.1f} run-hours (each run's wall time)"
            + (" (per experiment, a run shared with another counted in each: "
@@ -51,9 +51,9 @@ def header(cfg: ReproduceConfig, seconds: dict[str, float | None], compute: tupl
 
 
 def write_report(out: Path, cfg: ReproduceConfig, results: dict[str, Any], experiments: dict[str, Experiment],
-                 seconds: dict[str, float | None], compute: tuple[int, float] | None = None) -> None:
+                 wall: dict[str, float], compute: tuple[int, float] | None = None) -> None:
     by_experiment = {k: r["compute_s"] for k, r in results.items() if "compute_s" in r}
-    lines = header(cfg, seconds, compute, [n for n in experiments if n not in results], by_experiment)
+    lines = header(cfg, wall, list(results), compute, [n for n in experiments if n not in results], by_experiment)
     verdicts = [v for r in results.values() for v in r.get("verdicts", [])]
     if verdicts:
         lines += ["## The claims: the paper's, and goalbank's own where marked", "",
@@ -76,16 +76,15 @@ def verdict_line(v: dict[str, Any]) -> str:
     return f"- **{v['label']}**: {v['claim']} ({v['wins']} better, {v['ties']} within noise, {v['losses']} worse{pooled})"
 
 
-def merged(out: Path, protocol: str, results: dict[str, Any], seconds: dict[str, float | None], name: str,
-           result: dict[str, Any], took: float | None) -> tuple[dict[str, Any], dict[str, float | None]]:
+def merged(out: Path, protocol: str, results: dict[str, Any], wall: dict[str, float], name: str,
+           result: dict[str, Any], took: float | None) -> tuple[dict[str, Any], dict[str, float]]:
     """`name`'s fresh result over what `results.json` holds now (another worker may have written
     it since), over what this worker read at its start. `took` is None when this attempt computed
     no run: the wall time of the last attempt that did is kept, not replaced by a read-back's."""
     disk = read_json(out / "results.json") if (out / "results.json").exists() else {}
     theirs = disk if disk.get("protocol") == protocol else {}
-    kept = {**seconds, **theirs.get("seconds", {})}
-    return ({**results, **theirs.get("experiments", {}), name: result},
-            {**kept, name: took if took is not None else kept.get(name) or None})
+    kept = {**wall, **theirs.get("wall_s", {})}
+    return {**results, **theirs.get("experiments", {}), name: result}, {**kept, **({name: took} if took is not None else {})}
 
 
 def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], command: str,
@@ -101,7 +100,7 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
     earlier = read_json(out / "results.json") if (out / "results.json").exists() else {}
     # results of another budget (a --quick run into a full run's folder) are never mixed in
     results: dict[str, Any] = earlier.get("experiments", {}) if earlier.get("protocol") == cells.protocol else {}
-    seconds: dict[str, float | None] = {}
+    wall: dict[str, float] = {}  # per experiment: its last attempt that computed a run
     spent: dict[str, float] = {}  # this worker's time per experiment, attempts cut short by a busy cell included
     made: dict[str, int] = {}  # runs this worker computed per experiment, over the same attempts
     write_json(out / "config.json", {"config": cfg.to_dict(), "goalbank": version("goalbank"), "command": command,
@@ -129,16 +128,16 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
                 made[exp.name] = made.get(exp.name, 0) + len(cells.computed) - before
             with claimed(out / "workers" / "report.lock", wait=True):  # other workers' experiments are kept
                 took = spent[exp.name] if made[exp.name] else None
-                results, seconds = merged(out, cells.protocol, results, seconds, exp.name, result, took)
+                results, wall = merged(out, cells.protocol, results, wall, exp.name, result, took)
                 if exp.plot is not None:
                     exp.plot(result, out / f"{exp.name}.png")
-                write_json(out / "results.json", {"protocol": cells.protocol, "experiments": results, "seconds": seconds})
+                write_json(out / "results.json", {"protocol": cells.protocol, "experiments": results, "wall_s": wall})
                 ordered = {k: results[k] for k in EXPERIMENTS if k in results}  # the paper's order, --only runs kept
-                write_report(out, cfg, ordered, EXPERIMENTS, seconds, cells.compute())
+                write_report(out, cfg, ordered, EXPERIMENTS, wall, cells.compute())
         if busy and len(busy) == len(pending):
             time.sleep(poll_s)  # every experiment left waits on another worker
         pending = busy
-    return {"results": results, "seconds": seconds, "computed": cells.computed}
+    return {"results": results, "wall_s": wall, "computed": cells.computed}
 
 
 __all__ = ["reproduce", "write_report"]
