@@ -95,8 +95,9 @@ def render(result: dict[str, Any]) -> list[str]:
              diff_text(diff(r["pgt"][s], r["ensemble"][s]))]
             for r in result["rows"] for s in r["pgt"]]  # fmt: skip
     lines = table(["task", "seed", "split", "pretrained", "ensemble", "MTL", "PGT", "PGT − MTL", "PGT − ensemble"], body)
-    lines += ["", "Learning-rate sweeps (final success on the sweep's validation seeds, MTL's averaged over its tasks;",
-              "a grid is extended past an edge its sweep chooses):", ""]
+    lines += ["", "Learning-rate sweeps (final success on the sweep's validation seeds; a grid is extended past an edge",
+              "its sweep chooses). MTL trains one policy, so it has one rate for every task, chosen by the mean over",
+              "them; PGT and the ensemble choose a rate per task.", ""]
     sweeps = [["every task", seed, "MTL", sweep_text(s)] for seed, s in result.get("mtl_sweeps", {}).items()]
     sweeps += [[r["task"], r["seed"], k, sweep_text(s)] for r in result["rows"] for k, s in r.get("sweeps", {}).items()]
     return lines + table(["task", "seed", "method", "lr → sweep score"], sweeps)
