@@ -196,7 +196,7 @@ def iteration_record(info: dict[str, Any]) -> dict[str, Any]:
     """What an iteration used and did, kept in its cell so the data each method saw can be audited
     (rollouts, successes, pairs), a penalty's scale read off its loss, and the epoch the validation
     seeds kept told from the held-out pairs' best (`optimize`). Cells written before 2026-12-21
-    21:30 UTC lack `checkpoint_selection`."""
+    21:20 UTC lack `checkpoint_selection`."""
     keys = ("n_rollouts", "n_success", "pairs", "outcome", "optimize", "checkpoint_selection")
     return {k: info[k] for k in keys if k in info}
 
