@@ -164,7 +164,8 @@ def test_weight_baselines_train_on_pgt_s_first_iteration_data(tmp_path: Path) ->
 
     spec = load_task("toy_right")
     over = {"rollouts": 60, "pairs": 20, "epochs": 3, "eval_episodes": 20, "val_episodes": 20, "stop_episodes": 0,
-            "preflight_episodes": 0, "start_from": "prompt", "envs": 8, "stop_rule": "fixed", "iterations": 1}
+            "preflight_episodes": 0, "start_from": "prompt", "envs": 8, "stop_rule": "fixed", "iterations": 1,
+            "checkpoint_select": "validation"}  # as the reproduce protocol selects
     cfg = TuneConfig.resolve(ToyAdapter(), overrides=over)
     report = tune(spec, ToyAdapter(), GoalBank(tmp_path / "bank"), cfg, run_dir=tmp_path / "run", log=lambda m: None)
     pgt_pairs = read_json(tmp_path / "run" / "iter-1" / "pairs.json")
@@ -174,6 +175,11 @@ def test_weight_baselines_train_on_pgt_s_first_iteration_data(tmp_path: Path) ->
     assert [t.id for t in trajs] == pgt_pairs["ids"]
     assert list(pairs.chosen) == pgt_pairs["chosen"] and list(pairs.rejected) == pgt_pairs["rejected"]
     assert info["n_success"] == report.iterations[0]["n_success"]
+    # both records say which epoch validation kept, not only the held-out pairs' best
+    from goalbank.reproduce.runs import iteration_record
+
+    for record in (iteration_record(info), iteration_record(report.iterations[0])):
+        assert record["checkpoint_selection"]["epoch"] in {int(e) for e in record["checkpoint_selection"]["scores"]}
 
 
 def test_a_report_never_mixes_in_results_of_another_budget(tmp_path: Path) -> None:
