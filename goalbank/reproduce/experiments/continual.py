@@ -62,9 +62,13 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
                   final_average_diffs(rows, m)).to_dict() for m in CL_METHODS)]}  # fmt: skip
 
 
+def swept(method: str) -> str:
+    """The key a method's sweep varies: the learning rate for PGT and NCL, λ (at NCL's rate) for the regularisers."""
+    return "lr" if method in ("pgt", "ncl") else "strength"
+
+
 def setting(method: str, run: dict[str, Any]) -> float:
-    """The swept value: the learning rate for PGT and NCL, λ (at NCL's rate) for the regularisers."""
-    return run["lr"] if method in ("pgt", "ncl") else run["strength"]
+    return run[swept(method)]
 
 
 def outcome(run: dict[str, Any], split: str) -> dict[str, Any]:
@@ -136,8 +140,8 @@ def dependence_table(r: dict[str, Any]) -> list[str]:
     tasks = r["summary"]["pgt"][next(iter(r["summary"]["pgt"]))]["tasks"]
     body = []
     for k, points in in_order(r["sweep_outcomes"], NAMES):
-        name = "lr" if k in ("pgt", "ncl") else "λ"
-        chosen = r["chosen"][k]["lr" if k in ("pgt", "ncl") else "strength"]
+        name = {"lr": "lr", "strength": "λ"}[swept(k)]
+        chosen = r["chosen"][k][swept(k)]
         for x, by_split in points:
             for sp, o in by_split.items():
                 body.append([NAMES[k], f"{name} {x:g}{' (chosen)' if x == chosen else ''}", sp,
