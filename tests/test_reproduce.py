@@ -275,6 +275,39 @@ def test_two_workers_sharing_a_folder_compute_each_cell_once_and_both_finish(tmp
     assert results["fake_b"]["values"][-1] == ["fake_a", 0]
 
 
+ONE_EXPERIMENT = """
+import json, sys, time
+from pathlib import Path
+from goalbank.reproduce.config import quick_config
+from goalbank.reproduce.experiment import Experiment
+from goalbank.reproduce.report import reproduce
+
+def run(runner, cells):
+    return {"values": [cells.get(("only", i), lambda i=i: (time.sleep(0.8), {"v": i})[1])["v"]
+                       for i in runner.ordered(tuple(range(8)))], "verdicts": []}
+
+exp = Experiment("only", "only", "claim", run=run, render=lambda r: ["row"])
+done = reproduce(Path(sys.argv[1]), quick_config(), [exp], "test", log=lambda m: None, poll_s=0.2)
+print(json.dumps(done["computed"]))
+"""
+
+
+def test_a_worker_left_with_only_a_held_experiment_helps_with_its_cells_from_the_other_end(tmp_path: Path) -> None:
+    """The last experiment is not one core's work: the worker that does not hold it computes its
+    cells from the far end, each cell once, and the holder reports them in its own order."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    workers = [subprocess.Popen([sys.executable, "-c", ONE_EXPERIMENT, str(tmp_path)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    outs = [w.communicate(timeout=300) for w in workers]
+    assert all(w.returncode == 0 for w in workers), [err[-2000:] for _, err in outs]
+    computed = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    assert sorted(computed[0] + computed[1]) == sorted(f"only-{i}" for i in range(8))  # each cell once
+    helper = min(computed, key=lambda c: "only-0" in c)  # the holder starts at cell 0, the helper at 7
+    assert helper and "only-7" in helper and "only-0" not in helper
+    results = json.loads((tmp_path / "results.json").read_text())["experiments"]
+    assert results["only"]["values"] == list(range(8))  # the holder's order, not the helper's
+
+
 def test_a_cell_another_live_process_holds_is_busy_until_that_process_dies(tmp_path: Path) -> None:
     from goalbank.reproduce.cells import CellBusy, CellStore
 
@@ -398,6 +431,7 @@ def test_robustness_tunes_every_prompt_on_every_seed_against_the_validation_best
 
     class FakeRunner:
         cfg = ReproduceConfig(seeds=(0, 1), robustness={"t": ("poor", "good")})
+        ordered = staticmethod(tuple)
 
         def goal_cell(self, cells, task, seed, prompt):
             calls.append((prompt, seed))
@@ -505,7 +539,7 @@ def test_continual_reports_every_sweep_point_the_paper_s_final_table_and_a_final
     monkeypatch.setattr(continual, "pgt_cell", pgt)
     monkeypatch.setattr(continual, "weights_cell", weights)
     cfg = SimpleNamespace(seeds=(0,), goal_lrs=(1e-3, 3e-3, 1e-2), weight_lrs=(1e-5, 1e-4, 1e-3), cl_strengths=(0.1, 1.0, 10.0))
-    result = json.loads(json.dumps(continual.run(SimpleNamespace(cfg=cfg), None), sort_keys=True))
+    result = json.loads(json.dumps(continual.run(SimpleNamespace(cfg=cfg, ordered=tuple), None), sort_keys=True))
     text = "\n".join(continual.render(result))
     assert "PGT lr 0.003, NCL lr 1e-05; EWC λ 1, ER λ 1, KD λ 1 (at NCL's rate)" in text
     assert "zeta 0.500 ±" in text and "| NCL | lr 0.0001 | id | zeta 0.500" in text  # NCL's forgetting at an unchosen rate

@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import platform
 import sys
 import time
@@ -87,13 +89,31 @@ def merged(out: Path, protocol: str, results: dict[str, Any], wall: dict[str, fl
     return {**results, **theirs.get("experiments", {}), name: result}, {**kept, **({name: took} if took is not None else {})}
 
 
+def helped(held: list[Experiment], runner: Runner, cells: CellStore, log: Callable[[str], None],
+           announced: set[str]) -> bool:
+    """Compute cells of experiments other workers hold, walking each from the other end, so the
+    last experiment left is not one core's work; True if any cell was computed.
+
+    The result is dropped: the holder reads these cells back and reports the experiment in its
+    own order. A cell the holder (or anyone) is computing ends the walk."""
+    before = len(cells.computed)
+    for exp in held:
+        if exp.name not in announced:
+            log(f"{exp.name}: helping the worker that holds it, from the other end")
+            announced.add(exp.name)
+        with contextlib.suppress(CellBusy):  # a cell in progress: the walk resumes at the next poll
+            exp.run(dataclasses.replace(runner, reverse=True), cells)
+    return len(cells.computed) > before
+
+
 def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], command: str,
               progress: Any = None, log: Callable[[str], None] = print, poll_s: float = 30.0) -> dict[str, Any]:
     """Run `experiments` into `out`; finished cells are reused, so an interrupted run resumes.
 
     Workers sharing `out` split the work: each experiment is claimed while a worker runs it, and
     each cell while one computes it. An experiment (or one of its cells) another worker holds is
-    retried after the others, every `poll_s` seconds once only such experiments are left."""
+    retried after the others; once only such experiments are left, a worker helps with their
+    cells from the other end (`helped`), and polls every `poll_s` seconds when none is left to help."""
     out.mkdir(parents=True, exist_ok=True)
     cells = CellStore(out / "cells", {"protocol": cfg.protocol(), "schema": CELL_SCHEMA})
     runner = Runner(cfg, progress, log)
@@ -105,9 +125,9 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
     made: dict[str, int] = {}  # runs this worker computed per experiment, over the same attempts
     write_json(out / "config.json", {"config": cfg.to_dict(), "goalbank": version("goalbank"), "command": command,
                                      "python": sys.version.split()[0], "machine": platform.platform()})  # fmt: skip
-    pending, deferred = list(experiments), set()
+    pending, deferred, announced = list(experiments), set(), set()
     while pending:
-        busy = []
+        busy, held = [], set()
         for exp in pending:
             if exp.name not in deferred:
                 log(f"[bold]{exp.name}[/]: {exp.title}")
@@ -118,6 +138,8 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
                     result = exp.run(runner, cells)
                     result = {**result, "compute_s": cells.compute(cells.used)[1]}
             except CellBusy as e:  # another worker holds it or one of its cells: do other work, come back
+                if e.name == exp.name:  # the experiment itself, not a cell it shares with another
+                    held.add(exp.name)
                 if exp.name not in deferred:
                     log(f"{exp.name}: {e}; coming back to it after the others")
                 deferred.add(exp.name)
@@ -134,8 +156,8 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
                 write_json(out / "results.json", {"protocol": cells.protocol, "experiments": results, "wall_s": wall})
                 ordered = {k: results[k] for k in EXPERIMENTS if k in results}  # the paper's order, --only runs kept
                 write_report(out, cfg, ordered, EXPERIMENTS, wall, cells.compute())
-        if busy and len(busy) == len(pending):
-            time.sleep(poll_s)  # every experiment left waits on another worker
+        if busy and len(busy) == len(pending) and not helped([e for e in busy if e.name in held], runner, cells, log, announced):
+            time.sleep(poll_s)  # every experiment left waits on another worker, and nothing was left to help with
         pending = busy
     return {"results": results, "wall_s": wall, "computed": cells.computed}
 

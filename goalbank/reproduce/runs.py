@@ -52,6 +52,13 @@ class Runner:
     progress: Any = None
     log: Any = print
     policies: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict, repr=False)
+    #: a worker helping with an experiment another worker holds walks its cells from the other end
+    reverse: bool = False
+
+    def ordered(self, items: tuple[Any, ...]) -> tuple[Any, ...]:
+        """Seeds or tasks in the order this worker visits them: a cell's result never depends on
+        the order, only which worker reaches it first does."""
+        return tuple(reversed(items)) if self.reverse else tuple(items)
 
     def spec(self, task: str, prompt: str | None = None) -> TaskSpec:
         spec = load_task(task)

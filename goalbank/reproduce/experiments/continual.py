@@ -40,7 +40,7 @@ def summary(run: dict[str, Any], split: str) -> dict[str, Any]:
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     c = runner.cfg
     rows = []
-    for seed in c.seeds:
+    for seed in runner.ordered(c.seeds):
         runs = {"pgt": lr_sweep(lambda lr, seed=seed: pgt_cell(runner, cells, seed, lr), c.goal_lrs),
                 "ncl": lr_sweep(lambda lr, seed=seed: weights_cell(runner, cells, seed, "ncl", lr, 0.0), c.weight_lrs)}
         ncl_lr = best_of_sweep(runs["ncl"])["lr"]

@@ -26,8 +26,8 @@ PAIRS = {"dpo": {}, "bc": {"pair_mode": "all_successes"}}
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, diffs = [], []
-    for task in runner.cfg.compare_tasks:
-        for seed in runner.cfg.seeds:
+    for task in runner.ordered(runner.cfg.compare_tasks):
+        for seed in runner.ordered(runner.cfg.seeds):
             by = {loss: goal_sweep(runner, cells, task, seed, loss, **PAIRS[loss]) for loss in LOSSES}
             dpo, bc = (final_stage(by[m]["chosen"]) for m in LOSSES)
             cell = {"task": task, "seed": seed, "prompt": by["dpo"]["chosen"]["stages"]["prompt"],

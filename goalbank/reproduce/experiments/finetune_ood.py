@@ -20,8 +20,8 @@ from goalbank.reproduce.tables import diff, diff_text, relative, score, table, v
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, ood = [], []
-    for task in runner.cfg.compare_tasks:
-        for seed in runner.cfg.seeds:
+    for task in runner.ordered(runner.cfg.compare_tasks):
+        for seed in runner.ordered(runner.cfg.seeds):
             pgt = pgt_sweep(runner, cells, task, seed)["chosen"]
             ft = method_choice(runner, cells, task, seed, "full", runner.cfg.weight_lrs)
             rows.append({"task": task, "seed": seed, "prompt": pgt["stages"]["prompt"], "pgt": final_stage(pgt),

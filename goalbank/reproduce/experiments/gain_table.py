@@ -19,9 +19,9 @@ from goalbank.reproduce.tables import diff, diff_text, relative, score, table, v
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, diffs, no_room = [], [], []
-    for task in (*runner.cfg.tasks, *runner.cfg.no_room_tasks):
+    for task in runner.ordered((*runner.cfg.tasks, *runner.cfg.no_room_tasks)):
         canonical = runner.canonical_cell(cells, task)
-        for seed in runner.cfg.seeds:
+        for seed in runner.ordered(runner.cfg.seeds):
             r = runner.goal_cell(cells, task, seed)
             rows.append({"task": task, "seed": seed, "prompt": r["prompt"], "stages": r["stages"],
                          "canonical": canonical, "room": task in runner.cfg.tasks, "seconds": r["seconds"]})  # fmt: skip

@@ -52,8 +52,8 @@ def sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str,
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, verdicts_in = [], {"ipo": [], "slic": []}
-    for task in runner.cfg.compare_tasks:
-        for seed in runner.cfg.seeds:
+    for task in runner.ordered(runner.cfg.compare_tasks):
+        for seed in runner.ordered(runner.cfg.seeds):
             losses = {loss: sweep(runner, cells, task, seed, loss, points) for loss, points in grid(runner).items()}
             cell: dict[str, Any] = {"task": task, "seed": seed, "prompt": losses["dpo"]["prompt"], "losses": losses}
             for loss in ("ipo", "slic"):  # "also work": a significant gain over the prompt

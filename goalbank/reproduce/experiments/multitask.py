@@ -67,11 +67,11 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     c = runner.cfg
     rows, mtl_sweeps = [], {}
     against: dict[tuple[str, str], list[dict[str, Any]]] = {}  # (comparator, split) -> paired differences
-    for seed in c.seeds:
+    for seed in runner.ordered(c.seeds):
         mtl_runs = lr_sweep(lambda lr, seed=seed: mtl_cell(runner, cells, seed, lr), c.weight_lrs)
         mtl = best_of_sweep(mtl_runs)
         mtl_sweeps[str(seed)] = sweep_scores(mtl_runs)
-        for task in c.multitask_tasks:
+        for task in runner.ordered(c.multitask_tasks):
             pgt_runs = pgt_sweep(runner, cells, task, seed)
             pgt = pgt_runs["chosen"]
             ens = method_choice(runner, cells, task, seed, "full", c.weight_lrs)

@@ -23,8 +23,8 @@ NAMES = {"lora": "LoRA", "bitfit": "BitFit", "vera": "VeRA"}
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     against: dict[str, list[dict[str, Any]]] = {m: [] for m in PEFT_METHODS}  # per method: paired differences
-    for task in runner.cfg.compare_tasks:
-        for seed in runner.cfg.seeds:
+    for task in runner.ordered(runner.cfg.compare_tasks):
+        for seed in runner.ordered(runner.cfg.seeds):
             pgt_runs = pgt_sweep(runner, cells, task, seed)
             pgt = pgt_runs["chosen"]
             methods = {m: method_choice(runner, cells, task, seed, m, runner.cfg.peft_lrs) for m in PEFT_METHODS}

@@ -23,10 +23,10 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     """Every prompt on every tuning seed: from a poor phrasing, one seed's outcome is no evidence
     (the 2026-12-14 code took "grab the azure crate" from 0.03 to 0.93 on seed 0, to 0.43 on seed 1)."""
     rows, vs_best, vs_canonical = [], [], []
-    for task, prompts in runner.cfg.robustness.items():
+    for task, prompts in runner.ordered(tuple(runner.cfg.robustness.items())):
         best = max(prompts, key=lambda p: runner.prompt_sweep_cell(cells, task, p))  # chosen on validation seeds
         canonical = runner.canonical_cell(cells, task)
-        for seed in runner.cfg.seeds:
+        for seed in runner.ordered(runner.cfg.seeds):
             runs = [runner.goal_cell(cells, task, seed, prompt=p) for p in prompts]
             best_start = runs[prompts.index(best)]["stages"]["prompt"]
             for r in runs:

@@ -32,8 +32,8 @@ def point(runner: Runner, cells: CellStore, task: str, seed: int, rollouts: int,
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     c = runner.cfg
     rows = []
-    for task in c.compare_tasks[:2]:
-        for seed in c.seeds:
+    for task in runner.ordered(c.compare_tasks[:2]):
+        for seed in runner.ordered(c.seeds):
             rows.append({"task": task, "seed": seed,
                          "by_rollouts": [point(runner, cells, task, seed, n, None) for n in c.sample_rollouts],
                          "by_beta": [point(runner, cells, task, seed, max(c.sample_rollouts), b) for b in c.betas]})  # fmt: skip
