@@ -308,6 +308,21 @@ def test_a_worker_left_with_only_a_held_experiment_helps_with_its_cells_from_the
     assert results["only"]["values"] == list(range(8))  # the holder's order, not the helper's
 
 
+def test_config_json_keeps_the_command_that_made_the_folder_and_lists_every_later_one(tmp_path: Path) -> None:
+    from goalbank.reproduce.config import ReproduceConfig, quick_config
+    from goalbank.reproduce.report import record_config
+
+    path, full = tmp_path / "config.json", ReproduceConfig()
+    for command in ("goalbank reproduce --workers 2", "goalbank reproduce --only continual", "goalbank reproduce --workers 2"):
+        record_config(path, full, command)
+    config = json.loads(path.read_text())
+    assert config["command"] == "goalbank reproduce --workers 2"  # a re-render does not replace it
+    assert config["commands"] == ["goalbank reproduce --workers 2", "goalbank reproduce --only continual"]
+    record_config(path, quick_config(), "goalbank reproduce --quick")  # another budget starts afresh
+    config = json.loads(path.read_text())
+    assert config["commands"] == ["goalbank reproduce --quick"] and config["config"]["quick"] is True
+
+
 def test_a_cell_another_live_process_holds_is_busy_until_that_process_dies(tmp_path: Path) -> None:
     from goalbank.reproduce.cells import CellBusy, CellStore
 

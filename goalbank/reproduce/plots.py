@@ -79,23 +79,28 @@ def bars(groups: dict[str, dict[str, Sequence[float]]], path: Path, ylabel: str 
     return save(fig, path)
 
 
-def heatmaps(summaries: dict[str, dict], path: Path) -> Path:
-    """One continual-learning matrix per method (CLMatrix.to_dict form): mean and 95% CI per cell."""
+def heatmaps(rows: dict[str, dict[str, dict]], path: Path) -> Path:
+    """Continual-learning matrices (CLMatrix.to_dict form), one row of methods per `rows` key (a
+    seed and split): mean and 95% CI per cell, so every seed is seen, not only the first."""
     import numpy as np
 
     plt = pyplot()
-    fig, axes = plt.subplots(1, len(summaries), figsize=(3.6 * len(summaries), 3.6), squeeze=False)
-    for ax, (name, s) in zip(axes[0], summaries.items(), strict=True):
-        grid = np.array([[e["mean"] for e in row] for row in s["matrix"]])
-        ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
-        for i, row in enumerate(s["matrix"]):
-            for j, e in enumerate(row):
-                ax.text(j, i, f"{e['mean']:.2f}\n[{e['lo']:.2f},{e['hi']:.2f}]", ha="center", va="center",
-                        fontsize=6, color="white" if e["mean"] < 0.6 else "black")  # fmt: skip
-        ax.set_xticks(range(len(s["tasks"])), s["tasks"], rotation=30, ha="right", fontsize=6)
-        ax.set_yticks(range(len(s["matrix"])), [f"after {t}" for t in s["tasks"][: len(s["matrix"])]], fontsize=6)
-        bwt = s.get("bwt")
-        ax.set_title(f"{name}" + (f"\nBWT {bwt['mean']:+.3f}" if bwt else ""), fontsize=8)
+    width = max(len(methods) for methods in rows.values())
+    fig, axes = plt.subplots(len(rows), width, figsize=(3.6 * width, 3.6 * len(rows)), squeeze=False)
+    for line, (label, methods) in zip(axes, rows.items(), strict=True):
+        for ax in line[len(methods):]:
+            ax.axis("off")
+        for ax, (name, s) in zip(line, methods.items(), strict=False):
+            grid = np.array([[e["mean"] for e in row] for row in s["matrix"]])
+            ax.imshow(grid, vmin=0, vmax=1, cmap="viridis")
+            for i, row in enumerate(s["matrix"]):
+                for j, e in enumerate(row):
+                    ax.text(j, i, f"{e['mean']:.2f}\n[{e['lo']:.2f},{e['hi']:.2f}]", ha="center", va="center",
+                            fontsize=6, color="white" if e["mean"] < 0.6 else "black")  # fmt: skip
+            ax.set_xticks(range(len(s["tasks"])), s["tasks"], rotation=30, ha="right", fontsize=6)
+            ax.set_yticks(range(len(s["matrix"])), [f"after {t}" for t in s["tasks"][: len(s["matrix"])]], fontsize=6)
+            bwt = s.get("bwt")
+            ax.set_title(f"{label}: {name}" + (f"\nBWT {bwt['mean']:+.3f}" if bwt else ""), fontsize=8)
     return save(fig, path)
 
 

@@ -2,7 +2,7 @@
 
     report.md      every table, with paired 95% CIs and episode counts, and each claim's verdict
     results.json   every number (per-episode results stay in cells/)
-    config.json    the exact budget, the goalbank version and the command
+    config.json    the exact budget, the goalbank version, the command that made it and every later one
     <name>.png     one figure per experiment
     cells/         the finished runs: a rerun reads them back and redoes nothing
 """
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import platform
 import sys
 import time
@@ -89,6 +90,17 @@ def merged(out: Path, protocol: str, results: dict[str, Any], wall: dict[str, fl
     return {**results, **theirs.get("experiments", {}), name: result}, {**kept, **({name: took} if took is not None else {})}
 
 
+def record_config(path: Path, cfg: ReproduceConfig, command: str) -> None:
+    """Write the budget, versions and command; a later command on the same budget (a resume, an
+    `--only` re-render) joins `commands` rather than replacing the command that made the folder."""
+    earlier = read_json(path) if path.exists() else {}
+    budget = json.loads(json.dumps(cfg.to_dict(), default=str))  # as read back: tuples are lists
+    commands = earlier.get("commands", [earlier.get("command")]) if earlier.get("config") == budget else []
+    commands = [c for c in commands if c] + [command] * (command not in commands)
+    write_json(path, {"config": budget, "goalbank": version("goalbank"), "command": commands[0], "commands": commands,
+                      "python": sys.version.split()[0], "machine": platform.platform()})  # fmt: skip
+
+
 def helped(held: list[Experiment], runner: Runner, cells: CellStore, log: Callable[[str], None],
            announced: set[str]) -> bool:
     """Compute cells of experiments other workers hold, walking each from the other end, so the
@@ -123,8 +135,8 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
     wall: dict[str, float] = {}  # per experiment: its last attempt that computed a run
     spent: dict[str, float] = {}  # this worker's time per experiment, attempts cut short by a busy cell included
     made: dict[str, int] = {}  # runs this worker computed per experiment, over the same attempts
-    write_json(out / "config.json", {"config": cfg.to_dict(), "goalbank": version("goalbank"), "command": command,
-                                     "python": sys.version.split()[0], "machine": platform.platform()})  # fmt: skip
+    with claimed(out / "workers" / "report.lock", wait=True):
+        record_config(out / "config.json", cfg, command)
     pending, deferred, announced = list(experiments), set(), set()
     while pending:
         busy, held = [], set()

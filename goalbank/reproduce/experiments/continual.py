@@ -183,9 +183,9 @@ def render(result: dict[str, Any]) -> list[str]:
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
-    r = result["rows"][0]
-    split = next(iter(r["summary"]["pgt"]))
-    return heatmaps({NAMES[k]: s[split] for k, s in in_order(r["summary"], NAMES)}, path)
+    rows = {f"seed {r['seed']} {split}": {NAMES[k]: s[split] for k, s in in_order(r["summary"], NAMES)}
+            for r in result["rows"] for split in r["summary"]["pgt"]}  # fmt: skip
+    return heatmaps(rows, path)
 
 
 EXPERIMENT = Experiment(
