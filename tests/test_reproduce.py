@@ -258,15 +258,20 @@ print(json.dumps(done["computed"]))
 """
 
 
-def test_two_workers_sharing_a_folder_compute_each_cell_once_and_both_finish(tmp_path: Path) -> None:
-    """Two real processes on one report folder: cells are claimed (flock), an experiment that
-    meets the other worker's cell waits its turn, and results.json ends with every experiment."""
+def two_workers(script: str, folder: Path) -> list[list[str]]:
+    """Run `script` (a reproduce worker) as two real processes on `folder`; each one's computed cells."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    workers = [subprocess.Popen([sys.executable, "-c", WORKER, str(tmp_path)], stdout=subprocess.PIPE,
+    workers = [subprocess.Popen([sys.executable, "-c", script, str(folder)], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
     outs = [w.communicate(timeout=300) for w in workers]
     assert all(w.returncode == 0 for w in workers), [err[-2000:] for _, err in outs]
-    computed = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    return [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+
+
+def test_two_workers_sharing_a_folder_compute_each_cell_once_and_both_finish(tmp_path: Path) -> None:
+    """Two real processes on one report folder: cells are claimed (flock), an experiment that
+    meets the other worker's cell waits its turn, and results.json ends with every experiment."""
+    computed = two_workers(WORKER, tmp_path)
     every = sorted(f"{n}-{i}" for n in ("fake_a", "fake_b", "fake_c") for i in range(4))
     assert sorted(computed[0] + computed[1]) == every  # each cell once, by one of them
     assert computed[0] and computed[1]  # and both did some of the work
@@ -295,12 +300,7 @@ print(json.dumps(done["computed"]))
 def test_a_worker_left_with_only_a_held_experiment_helps_with_its_cells_from_the_other_end(tmp_path: Path) -> None:
     """The last experiment is not one core's work: the worker that does not hold it computes its
     cells from the far end, each cell once, and the holder reports them in its own order."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    workers = [subprocess.Popen([sys.executable, "-c", ONE_EXPERIMENT, str(tmp_path)], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
-    outs = [w.communicate(timeout=300) for w in workers]
-    assert all(w.returncode == 0 for w in workers), [err[-2000:] for _, err in outs]
-    computed = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    computed = two_workers(ONE_EXPERIMENT, tmp_path)
     assert sorted(computed[0] + computed[1]) == sorted(f"only-{i}" for i in range(8))  # each cell once
     helper = min(computed, key=lambda c: "only-0" in c)  # the holder starts at cell 0, the helper at 7
     assert helper and "only-7" in helper and "only-0" not in helper

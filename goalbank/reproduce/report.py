@@ -96,7 +96,9 @@ def record_config(path: Path, cfg: ReproduceConfig, command: str) -> None:
     earlier = read_json(path) if path.exists() else {}
     budget = json.loads(json.dumps(cfg.to_dict(), default=str))  # as read back: tuples are lists
     commands = earlier.get("commands", [earlier.get("command")]) if earlier.get("config") == budget else []
-    commands = [c for c in commands if c] + [command] * (command not in commands)
+    commands = [c for c in commands if c]
+    if command not in commands:
+        commands.append(command)
     write_json(path, {"config": budget, "goalbank": version("goalbank"), "command": commands[0], "commands": commands,
                       "python": sys.version.split()[0], "machine": platform.platform()})  # fmt: skip
 
@@ -139,7 +141,7 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
         record_config(out / "config.json", cfg, command)
     pending, deferred, announced = list(experiments), set(), set()
     while pending:
-        busy, held = [], set()
+        busy, held = [], []  # held: experiments another worker holds, not merely a cell of them
         for exp in pending:
             if exp.name not in deferred:
                 log(f"[bold]{exp.name}[/]: {exp.title}")
@@ -151,7 +153,7 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
                     result = {**result, "compute_s": cells.compute(cells.used)[1]}
             except CellBusy as e:  # another worker holds it or one of its cells: do other work, come back
                 if e.name == exp.name:  # the experiment itself, not a cell it shares with another
-                    held.add(exp.name)
+                    held.append(exp)
                 if exp.name not in deferred:
                     log(f"{exp.name}: {e}; coming back to it after the others")
                 deferred.add(exp.name)
@@ -168,7 +170,7 @@ def reproduce(out: Path, cfg: ReproduceConfig, experiments: list[Experiment], co
                 write_json(out / "results.json", {"protocol": cells.protocol, "experiments": results, "wall_s": wall})
                 ordered = {k: results[k] for k in EXPERIMENTS if k in results}  # the paper's order, --only runs kept
                 write_report(out, cfg, ordered, EXPERIMENTS, wall, cells.compute())
-        if busy and len(busy) == len(pending) and not helped([e for e in busy if e.name in held], runner, cells, log, announced):
+        if busy and len(busy) == len(pending) and not helped(held, runner, cells, log, announced):
             time.sleep(poll_s)  # every experiment left waits on another worker, and nothing was left to help with
         pending = busy
     return {"results": results, "wall_s": wall, "computed": cells.computed}
