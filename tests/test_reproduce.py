@@ -564,3 +564,24 @@ def test_continual_reports_every_sweep_point_the_paper_s_final_table_and_a_final
     labels = {v["claim"]: v["label"] for v in result["verdicts"]}
     assert labels["PGT forgets less than NCL"] == "not reproduced"  # the chosen NCL rate forgets nothing here
     assert [v for c, v in labels.items() if c.startswith("PGT's final average beats NCL")] == ["reproduced"]
+
+
+def test_the_multitask_report_has_the_paper_s_table_per_seed_with_a_paired_average() -> None:
+    """The paper's MTL table puts each task on a row with both splits' four methods side by side and
+    compares aggregates; read back from results.json (sorted keys) the columns keep their methods."""
+    from goalbank.reproduce.experiments.multitask import render
+
+    def row(task: str, pgt: list[float]) -> dict:
+        return {"task": task, "seed": 0, "pretrained": {"id": [0.0] * 4, "ood": [0.0] * 4},
+                "ensemble": {"id": [0.25] * 4, "ood": [0.25] * 4}, "ensemble_lr": 1e-4,
+                "mtl": {"id": [0.5] * 4, "ood": [0.5] * 4}, "mtl_lr": 1e-4, "pgt": {"id": pgt, "ood": pgt}, "pgt_lr": 1e-2,
+                "sweeps": {}}  # fmt: skip
+
+    result = {"rows": [row("zeta", [1.0] * 4), row("alpha", [0.0, 0.0, 1.0, 1.0])], "mtl_sweeps": {}}
+    text = render(json.loads(json.dumps(result, sort_keys=True)))
+    header = text[2].split(" | ")
+    zeta, alpha, average = (line.split(" | ") for line in text[4:7])
+    assert zeta[0] == "| zeta" and alpha[0] == "| alpha" and average[0] == "| average"  # the run's order
+    assert zeta[header.index("id MTL")].startswith("0.500") and zeta[header.index("ood ensemble")].startswith("0.250")
+    assert average[header.index("id PGT")].startswith("0.750")  # the tasks' episodes pooled
+    assert "Average, paired: PGT − MTL id +0.250 [" in text[8] and "PGT − ensemble id +0.500 [" in text[8]

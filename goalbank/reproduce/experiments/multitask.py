@@ -17,6 +17,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from goalbank.baselines.multitask import multitask_iteration
 from goalbank.errors import NoPreferenceSignalError
 from goalbank.fileio import stable_digest
@@ -89,12 +91,33 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
                          for (who, split), d in against.items()]}  # fmt: skip
 
 
+METHODS = {"pretrained": "pretrained", "ensemble": "ensemble", "mtl": "MTL", "pgt": "PGT"}
+
+
+def paper_table(rows: list[dict[str, Any]], seed: int) -> list[str]:
+    """One seed in the paper's layout (a row per task, each split's four methods side by side), with
+    an average row over the tasks' episodes, as the paper compares aggregates."""
+    mine = [r for r in rows if r["seed"] == seed]
+    splits = list(mine[0]["pgt"])
+    body = [[r["task"], *(score(r[m][s]) for s in splits for m in METHODS)] for r in mine]
+    pooled = {(m, s): np.concatenate([r[m][s] for r in mine]) for m in METHODS for s in splits}
+    body.append(["average", *(score(pooled[m, s]) for s in splits for m in METHODS)])
+    gaps = [f"{s} {diff_text(diff(pooled['pgt', s], pooled[m, s]))}" for m in ("mtl", "ensemble") for s in splits]
+    return [*table(["task", *(f"{s} {name}" for s in splits for name in METHODS.values())], body), "",
+            f"Average, paired: PGT − MTL {gaps[0]}, {gaps[1]}; PGT − ensemble {gaps[2]}, {gaps[3]}."]  # fmt: skip
+
+
 def render(result: dict[str, Any]) -> list[str]:
+    lines: list[str] = []
+    for seed in sorted({r["seed"] for r in result["rows"]}):
+        lines += [f"Seed {seed}, the paper's MTL table (± is the 95% CI half-width; the average pools the tasks' "
+                  "episodes):", "", *paper_table(result["rows"], seed), ""]
+    lines += ["Every (task, seed, split), with each method's chosen rate and PGT's paired differences:", ""]
     body = [[r["task"], r["seed"], s, score(r["pretrained"][s]), f"{score(r['ensemble'][s])} (lr {r['ensemble_lr']:g})",
              f"{score(r['mtl'][s])} (lr {r['mtl_lr']:g})", score(r["pgt"][s]), diff_text(diff(r["pgt"][s], r["mtl"][s])),
              diff_text(diff(r["pgt"][s], r["ensemble"][s]))]
             for r in result["rows"] for s in r["pgt"]]  # fmt: skip
-    lines = table(["task", "seed", "split", "pretrained", "ensemble", "MTL", "PGT", "PGT − MTL", "PGT − ensemble"], body)
+    lines += table(["task", "seed", "split", "pretrained", "ensemble", "MTL", "PGT", "PGT − MTL", "PGT − ensemble"], body)
     lines += ["", "Learning-rate sweeps (final success on the sweep's validation seeds; a grid is extended past an edge",
               "its sweep chooses). MTL trains one policy, so it has one rate for every task, chosen by the mean over",
               "them; PGT and the ensemble choose a rate per task.", ""]
