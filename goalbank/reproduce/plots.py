@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from goalbank.reproduce.tables import arr
@@ -61,11 +61,8 @@ def curves(panels: dict[str, dict[str, list[Sequence[float]]]], lines: dict[str,
     return save(fig, path)
 
 
-def bars(groups: dict[str, dict[str, Sequence[float]]], path: Path, ylabel: str = "success") -> Path:
-    """Grouped bars: one group per key (a task and split), one bar per method."""
-    plt = pyplot()
+def _draw_bars(ax, groups: dict[str, dict[str, Sequence[float]]], ylabel: str) -> None:
     methods = list(dict.fromkeys(m for g in groups.values() for m in g))
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(groups) * len(methods) / 2), 3.4))
     width = 0.8 / max(1, len(methods))
     for i, method in enumerate(methods):
         keys = [k for k in groups if method in groups[k]]
@@ -75,8 +72,34 @@ def bars(groups: dict[str, dict[str, Sequence[float]]], path: Path, ylabel: str 
     ax.set_xticks([j + 0.4 - width / 2 for j in range(len(groups))], list(groups), rotation=30, ha="right", fontsize=7)
     ax.set_ylabel(ylabel)
     ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=7)
+
+
+def bar_panels(panels: dict[str, dict[str, dict[str, Sequence[float]]]], path: Path, ylabel: str = "success") -> Path:
+    """One panel of grouped bars per key (a seed and split), two to a row where they are narrow: a
+    single row of every group is too wide to read once tasks × seeds × splits pass a dozen."""
+    plt = pyplot()
+    width = max(len(groups) * len({m for g in groups.values() for m in g}) for groups in panels.values())
+    cols = 2 if width <= 16 and len(panels) > 1 else 1
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(cols * max(4.0, 0.55 * width), 3.0 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.axis("off")
+    for ax, (label, groups) in zip(axes.flat, panels.items(), strict=False):
+        _draw_bars(ax, groups, ylabel)
+        ax.set_title(label, fontsize=8)
+    axes[0, -1].legend(*axes[0, 0].get_legend_handles_labels(), fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     return save(fig, path)
+
+
+def seed_split_panels(rows: Sequence[dict], split_key: str,
+                      methods: Callable[[dict, str], dict[str, Sequence[float]]]) -> dict[str, dict[str, dict]]:
+    """`bar_panels`' input from an experiment's rows: a panel per seed and split (the splits of
+    `row[split_key]`), a group per task, `methods(row, split)` its bars."""
+    panels: dict[str, dict[str, dict]] = {}
+    for r in rows:
+        for split in r[split_key]:
+            panels.setdefault(f"seed {r['seed']}, {split}", {})[r["task"]] = methods(r, split)
+    return panels
 
 
 def heatmaps(rows: dict[str, dict[str, dict]], path: Path) -> Path:
@@ -104,4 +127,4 @@ def heatmaps(rows: dict[str, dict[str, dict]], path: Path) -> Path:
     return save(fig, path)
 
 
-__all__ = ["bars", "curves", "heatmaps", "pyplot", "save"]
+__all__ = ["bar_panels", "curves", "heatmaps", "pyplot", "save", "seed_split_panels"]

@@ -13,7 +13,7 @@ from typing import Any
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.experiments.weights_baselines import by_rate, method_choice, pgt_sweep
-from goalbank.reproduce.plots import bars
+from goalbank.reproduce.plots import bar_panels, seed_split_panels
 from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, relative, score, table, verdict
 
@@ -49,10 +49,10 @@ def render(result: dict[str, Any]) -> list[str]:
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
-    groups = {f"{r['task']} s{r['seed']} {s}": {"prompt": r["prompt"][s], "full FT": r["ft"]["final"][s],
-                                                 "PGT": r["pgt"][s]}
-              for r in result["rows"] for s in r["pgt"]}  # fmt: skip
-    return bars(groups, path)
+    def methods(r: dict[str, Any], s: str) -> dict[str, list[float]]:
+        return {"prompt": r["prompt"][s], "full FT": r["ft"]["final"][s], "PGT": r["pgt"][s]}
+
+    return bar_panels(seed_split_panels(result["rows"], "pgt", methods), path)
 
 
 EXPERIMENT = Experiment(

@@ -16,7 +16,7 @@ from typing import Any
 
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
-from goalbank.reproduce.plots import bars
+from goalbank.reproduce.plots import bar_panels, seed_split_panels
 from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage, lr_sweep
 from goalbank.reproduce.tables import diff, diff_text, in_order, score, table, verdict
 
@@ -92,10 +92,10 @@ def _point(p: dict[str, Any]) -> str:
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
-    groups = {f"{r['task']} s{r['seed']} {s}": {"prompt": r["prompt"][s],
-              **{NAMES[k]: v["final"][s] for k, v in in_order(r["losses"], LOSSES)}}
-              for r in result["rows"] for s in r["prompt"]}  # fmt: skip
-    return bars(groups, path)
+    def methods(r: dict[str, Any], s: str) -> dict[str, list[float]]:
+        return {"prompt": r["prompt"][s], **{NAMES[k]: v["final"][s] for k, v in in_order(r["losses"], LOSSES)}}
+
+    return bar_panels(seed_split_panels(result["rows"], "prompt", methods), path)
 
 
 EXPERIMENT = Experiment(

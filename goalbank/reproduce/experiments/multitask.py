@@ -30,7 +30,7 @@ from goalbank.reproduce.experiments.weights_baselines import (
     sweep_scores,
     sweep_text,
 )
-from goalbank.reproduce.plots import bars
+from goalbank.reproduce.plots import bar_panels, seed_split_panels
 from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage, lr_sweep
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
@@ -127,10 +127,10 @@ def render(result: dict[str, Any]) -> list[str]:
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
-    groups = {f"{r['task']} s{r['seed']} {s}": {"pretrained": r["pretrained"][s], "ensemble": r["ensemble"][s],
-                                                 "MTL": r["mtl"][s], "PGT": r["pgt"][s]}
-              for r in result["rows"] for s in r["pgt"]}  # fmt: skip
-    return bars(groups, path)
+    def methods(r: dict[str, Any], s: str) -> dict[str, list[float]]:
+        return {name: r[m][s] for m, name in METHODS.items()}
+
+    return bar_panels(seed_split_panels(result["rows"], "pgt", methods), path)
 
 
 EXPERIMENT = Experiment(

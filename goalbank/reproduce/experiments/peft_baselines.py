@@ -13,7 +13,7 @@ from goalbank.baselines.peft_weights import PEFT_METHODS
 from goalbank.reproduce.cells import CellStore
 from goalbank.reproduce.experiment import Experiment
 from goalbank.reproduce.experiments.weights_baselines import method_choice, pgt_sweep, sweep_text
-from goalbank.reproduce.plots import bars
+from goalbank.reproduce.plots import bar_panels, seed_split_panels
 from goalbank.reproduce.runs import Runner, final_stage
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
@@ -68,9 +68,10 @@ def render(result: dict[str, Any]) -> list[str]:
 
 
 def plot(result: dict[str, Any], path: Path) -> Path | None:
-    groups = {f"{r['task']} s{r['seed']} {s}": {**{n: m["final"][s] for n, m in _methods(r)}, "PGT": r["pgt"][s]}
-              for r in result["rows"] for s in r["pgt"]}  # fmt: skip
-    return bars(groups, path)
+    def methods(r: dict[str, Any], s: str) -> dict[str, list[float]]:
+        return {**{n: m["final"][s] for n, m in _methods(r)}, "PGT": r["pgt"][s]}
+
+    return bar_panels(seed_split_panels(result["rows"], "pgt", methods), path)
 
 
 EXPERIMENT = Experiment(
