@@ -102,9 +102,10 @@ def paper_table(rows: list[dict[str, Any]], seed: int) -> list[str]:
     body = [[r["task"], *(score(r[m][s]) for s in splits for m in METHODS)] for r in mine]
     pooled = {(m, s): np.concatenate([r[m][s] for r in mine]) for m in METHODS for s in splits}
     body.append(["average", *(score(pooled[m, s]) for s in splits for m in METHODS)])
-    gaps = [f"{s} {diff_text(diff(pooled['pgt', s], pooled[m, s]))}" for m in ("mtl", "ensemble") for s in splits]
+    gaps = "; ".join(f"PGT − {METHODS[m]} " + ", ".join(f"{s} {diff_text(diff(pooled['pgt', s], pooled[m, s]))}"
+                                                         for s in splits) for m in ("mtl", "ensemble"))  # fmt: skip
     return [*table(["task", *(f"{s} {name}" for s in splits for name in METHODS.values())], body), "",
-            f"Average, paired: PGT − MTL {gaps[0]}, {gaps[1]}; PGT − ensemble {gaps[2]}, {gaps[3]}."]  # fmt: skip
+            f"Average, paired: {gaps}."]
 
 
 def render(result: dict[str, Any]) -> list[str]:
