@@ -408,6 +408,8 @@ def test_a_learning_rate_sweep_steps_past_an_edge_it_chooses(grid, scores, added
     assert calls == [*sorted(grid), *added]  # each rate run once, the grid first
     assert [r["lr"] for r in runs] == sorted(calls)
     assert best_of_sweep(runs)["sweep_score"] == max(scores[lr] for lr in calls)
+    calls.clear()  # a helper walks the grid from its top rate, to the same runs and choice
+    assert lr_sweep(run_at, grid, reverse=True) == runs and calls == [*sorted(grid, reverse=True), *added]
 
 
 def test_every_loss_sweeps_its_learning_rate_then_its_own_parameter_at_the_chosen_rate() -> None:
@@ -420,6 +422,7 @@ def test_every_loss_sweeps_its_learning_rate_then_its_own_parameter_at_the_chose
 
     class FakeRunner:
         cfg = dataclasses.replace(ReproduceConfig(), goal_lrs=(1e-3, 3e-3, 1e-2))
+        reverse = False
 
         def goal_cell(self, cells, task, seed, loss, iterations, lr, ipo_tau):
             assert loss == "ipo" and iterations == 1
@@ -554,7 +557,7 @@ def test_continual_reports_every_sweep_point_the_paper_s_final_table_and_a_final
     monkeypatch.setattr(continual, "pgt_cell", pgt)
     monkeypatch.setattr(continual, "weights_cell", weights)
     cfg = SimpleNamespace(seeds=(0,), goal_lrs=(1e-3, 3e-3, 1e-2), weight_lrs=(1e-5, 1e-4, 1e-3), cl_strengths=(0.1, 1.0, 10.0))
-    result = json.loads(json.dumps(continual.run(SimpleNamespace(cfg=cfg, ordered=tuple), None), sort_keys=True))
+    result = json.loads(json.dumps(continual.run(SimpleNamespace(cfg=cfg, ordered=tuple, reverse=False), None), sort_keys=True))
     text = "\n".join(continual.render(result))
     assert "PGT lr 0.003, NCL lr 1e-05; EWC λ 1, ER λ 1, KD λ 1 (at NCL's rate)" in text
     assert "zeta 0.500 ±" in text and "| NCL | lr 0.0001 | id | zeta 0.500" in text  # NCL's forgetting at an unchosen rate
@@ -585,3 +588,41 @@ def test_the_multitask_report_has_the_paper_s_table_per_seed_with_a_paired_avera
     assert zeta[header.index("id MTL")].startswith("0.500") and zeta[header.index("ood ensemble")].startswith("0.250")
     assert average[header.index("id PGT")].startswith("0.750")  # the tasks' episodes pooled
     assert "Average, paired: PGT − MTL id +0.250 [" in text[8] and "PGT − ensemble id +0.500 [" in text[8]
+
+
+def test_an_mtl_run_cut_short_resumes_from_its_last_iteration_with_the_uninterrupted_result(tmp_path, monkeypatch) -> None:
+    """An MTL cell is about an hour; a stop mid-run used to lose all of it. Cut after iteration 1,
+    the next attempt runs only iteration 2 and ends where an uninterrupted run ends."""
+    from goalbank.reproduce.cells import CellStore
+    from goalbank.reproduce.config import quick_config
+    from goalbank.reproduce.experiments import multitask
+    from goalbank.reproduce.progress import progress_path
+    from goalbank.reproduce.runs import Runner
+
+    cfg = dataclasses.replace(quick_config(), multitask_tasks=("toy_right", "toy_left"), iterations=2)
+    runner = Runner(cfg, None, lambda *a: None)
+    whole = multitask.mtl_run(runner, 0, 1e-3)
+    iteration, calls = multitask.multitask_iteration, []
+
+    def cut_after_first(*args, **kwargs):
+        calls.append(args[5])  # the iteration number
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # the session's stop
+        return iteration(*args, **kwargs)
+
+    monkeypatch.setattr(multitask, "multitask_iteration", cut_after_first)
+    cells = CellStore(tmp_path / "cells", {"protocol": cfg.protocol()})
+    with pytest.raises(KeyboardInterrupt):
+        multitask.mtl_cell(runner, cells, 0, 1e-3)
+    saved = list((tmp_path / "cells").rglob("*.progress.safetensors"))
+    assert len(saved) == 1 and not list((tmp_path / "cells").rglob("mtl-*.json"))
+    calls.clear()
+    monkeypatch.setattr(multitask, "multitask_iteration", lambda *a, **k: calls.append(a[5]) or iteration(*a, **k))
+    resumed = multitask.mtl_cell(runner, cells, 0, 1e-3)
+    assert calls == [2]  # iteration 1 came from the saved progress
+    assert not saved[0].exists() and saved[0] == progress_path(next((tmp_path / "cells").rglob("mtl-*.json")))
+
+    def same(result: dict) -> dict:
+        return {k: v for k, v in json.loads(json.dumps(result, default=str)).items() if k != "seconds"}
+
+    assert same(resumed) == same(whole)

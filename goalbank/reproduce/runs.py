@@ -223,12 +223,14 @@ def best_of_sweep(runs: list[dict[str, Any]]) -> dict[str, Any]:
 MAX_EDGE_STEPS = 2
 
 
-def lr_sweep(run_at: Callable[[float], dict[str, Any]], grid: tuple[float, ...]) -> list[dict[str, Any]]:
+def lr_sweep(run_at: Callable[[float], dict[str, Any]], grid: tuple[float, ...],
+             reverse: bool = False) -> list[dict[str, Any]]:
     """Every rate of `grid`, then one more step past whichever edge the sweep chose (the grid's
     own ratio there, rounded to one significant figure), up to MAX_EDGE_STEPS: a choice at an
     edge says the grid was too narrow for that method, and every method gets the same rule.
-    Returns the runs in rate order."""
-    runs = {lr: run_at(lr) for lr in sorted(grid)}
+    `reverse` visits the grid from its top rate (a worker helping from the other end, so two
+    workers on one sweep meet in its middle). Returns the runs in rate order."""
+    runs = {lr: run_at(lr) for lr in sorted(grid, reverse=reverse)}
     for _ in range(MAX_EDGE_STEPS if len(grid) > 1 else 0):
         rates = sorted(runs)
         best = max(rates, key=lambda r: runs[r]["sweep_score"])  # as best_of_sweep over the returned runs

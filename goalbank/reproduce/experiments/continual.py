@@ -41,8 +41,9 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     c = runner.cfg
     rows = []
     for seed in runner.ordered(c.seeds):
-        runs = {"pgt": lr_sweep(lambda lr, seed=seed: pgt_cell(runner, cells, seed, lr), c.goal_lrs),
-                "ncl": lr_sweep(lambda lr, seed=seed: weights_cell(runner, cells, seed, "ncl", lr, 0.0), c.weight_lrs)}
+        runs = {"pgt": lr_sweep(lambda lr, seed=seed: pgt_cell(runner, cells, seed, lr), c.goal_lrs, runner.reverse),
+                "ncl": lr_sweep(lambda lr, seed=seed: weights_cell(runner, cells, seed, "ncl", lr, 0.0), c.weight_lrs,
+                                runner.reverse)}
         ncl_lr = best_of_sweep(runs["ncl"])["lr"]
         for method in CL_METHODS[1:]:
             runs[method] = [weights_cell(runner, cells, seed, method, ncl_lr, s) for s in c.cl_strengths]

@@ -40,7 +40,7 @@ def sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str,
         return runner.goal_cell(cells, task, seed, loss=loss, iterations=1, lr=lr, **point)
 
     middle = points[len(points) // 2]
-    by_lr = lr_sweep(lambda lr: run(lr, middle), runner.cfg.goal_lrs)
+    by_lr = lr_sweep(lambda lr: run(lr, middle), runner.cfg.goal_lrs, runner.reverse)
     lr = best_of_sweep(by_lr)["lr"]
     by_point = [run(lr, p) for p in points]
     chosen = best_of_sweep(by_point)

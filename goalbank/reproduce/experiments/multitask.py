@@ -31,25 +31,36 @@ from goalbank.reproduce.experiments.weights_baselines import (
     sweep_text,
 )
 from goalbank.reproduce.plots import bar_panels, seed_split_panels
+from goalbank.reproduce.progress import load_progress, progress_path, save_progress
 from goalbank.reproduce.runs import Runner, best_of_sweep, final_stage, lr_sweep
 from goalbank.reproduce.tables import diff, diff_text, score, table, verdict
 
 
-def mtl_run(runner: Runner, seed: int, lr: float) -> dict[str, Any]:
+def mtl_run(runner: Runner, seed: int, lr: float, saved: Path | None = None) -> dict[str, Any]:
+    """One MTL run; with `saved`, it continues from the last iteration saved there and saves each
+    iteration it finishes (an hour-long cell then loses at most one iteration to a stop)."""
     specs = [runner.spec(t) for t in runner.cfg.multitask_tasks]
     adapter = runner.adapter(specs[0])
     goals = {s.name: adapter.initial_goal(s.prompt).detach() for s in specs}
     cfgs = {s.name: runner.tune_config(s, seed) for s in specs}
-    offsets = {s.name: 0 for s in specs}
-    t0, outcomes, iterations = time.perf_counter(), [], []
-    for it in range(1, runner.cfg.iterations + 1):
+    state = {"done": 0, "offsets": {s.name: 0 for s in specs}, "outcomes": [], "iterations": [], "seconds": 0.0}
+    state = (load_progress(saved, adapter) if saved else None) or state
+    offsets, outcomes, iterations = state["offsets"], state["outcomes"], state["iterations"]
+    t0 = time.perf_counter() - state["seconds"]  # a resumed run's time includes its earlier attempts
+    stopped = any(o.startswith("stopped") for o in outcomes)
+    for it in range(state["done"] + 1, runner.cfg.iterations + 1):
+        if stopped:
+            break
         try:
             info = multitask_iteration(adapter, specs, goals, cfgs, lr, it, offsets, runner.progress)
         except NoPreferenceSignalError as e:
             outcomes.append(f"stopped: {e.message}")
-            break
-        outcomes.append(info["outcome"])
-        iterations.append(info)  # rollouts, pairs and the optimisation per iteration: the data MTL saw
+            stopped = True
+        else:
+            outcomes.append(info["outcome"])
+            iterations.append(info)  # rollouts, pairs and the optimisation per iteration: the data MTL saw
+        if saved:
+            save_progress(saved, adapter, {**state, "done": it, "seconds": time.perf_counter() - t0})
     final = {s.name: runner.evaluate(adapter, s, goals[s.name], f"MTL {s.name}") for s in specs}
     sweep = sum(runner.sweep_score(adapter, s, goals[s.name]) for s in specs) / len(specs)
     return {"lr": lr, "final": final, "outcomes": outcomes, "iterations": iterations, "sweep_score": sweep,
@@ -62,7 +73,10 @@ def mtl_cell(runner: Runner, cells: CellStore, seed: int, lr: float) -> dict[str
     tasks = runner.cfg.multitask_tasks
     configs = [runner.tune_config(runner.spec(t), seed).to_dict() for t in tasks]
     key = ("mtl", seed, lr, stable_digest([runner.tasks_digest(tasks), "each task holds out pairs", configs]))
-    return cells.get(key, lambda: mtl_run(runner, seed, lr))
+    saved = progress_path(cells.path(*key))
+    result = cells.get(key, lambda: mtl_run(runner, seed, lr, saved))
+    saved.unlink(missing_ok=True)  # the cell is written: its progress is no longer needed
+    return result
 
 
 def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
@@ -70,7 +84,7 @@ def run(runner: Runner, cells: CellStore) -> dict[str, Any]:
     rows, mtl_sweeps = [], {}
     against: dict[tuple[str, str], list[dict[str, Any]]] = {}  # (comparator, split) -> paired differences
     for seed in runner.ordered(c.seeds):
-        mtl_runs = lr_sweep(lambda lr, seed=seed: mtl_cell(runner, cells, seed, lr), c.weight_lrs)
+        mtl_runs = lr_sweep(lambda lr, seed=seed: mtl_cell(runner, cells, seed, lr), c.weight_lrs, runner.reverse)
         mtl = best_of_sweep(mtl_runs)
         mtl_sweeps[str(seed)] = sweep_scores(mtl_runs)
         for task in runner.ordered(c.multitask_tasks):

@@ -19,7 +19,8 @@ def sweep_scores(runs: list[dict[str, Any]]) -> dict[str, float]:
 
 def goal_sweep(runner: Runner, cells: CellStore, task: str, seed: int, loss: str, **over: Any) -> dict[str, Any]:
     """The goal method's runs over the learning-rate grid, and the sweep's choice."""
-    runs = lr_sweep(lambda lr: runner.goal_cell(cells, task, seed, loss=loss, lr=lr, **over), runner.cfg.goal_lrs)
+    runs = lr_sweep(lambda lr: runner.goal_cell(cells, task, seed, loss=loss, lr=lr, **over), runner.cfg.goal_lrs,
+                    runner.reverse)
     return {"sweep": sweep_scores(runs), "chosen": best_of_sweep(runs)}
 
 
@@ -40,7 +41,7 @@ def sweep_text(sweep: dict[str, float]) -> str:
 
 def method_choice(runner: Runner, cells: CellStore, task: str, seed: int, method: str,
                   lrs: tuple[float, ...]) -> dict[str, Any]:
-    runs = lr_sweep(lambda lr: runner.weights_cell(cells, task, seed, method, lr), lrs)
+    runs = lr_sweep(lambda lr: runner.weights_cell(cells, task, seed, method, lr), lrs, runner.reverse)
     chosen = best_of_sweep(runs)
     return {"final": final_stage(chosen), "lr": chosen["lr"], "parameters": chosen["trainable_parameters"],
             "sweep": sweep_scores(runs),

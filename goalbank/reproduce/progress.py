@@ -1,0 +1,51 @@
+"""A long run's progress between its iterations, so a stop costs at most one iteration.
+
+An MTL run is one cell of about an hour; a session that ends mid-run used to lose all of it.
+After each iteration the run writes its policy's weights and its JSON-able state to
+`<cell>.progress.safetensors` (atomically, under the cell's claim), and a later attempt at the
+same cell continues from there. The run is deterministic given the weights and its state
+(rollout and pairing seeds come from the task seed and iteration), so a resumed run gives the
+result an uninterrupted one would. The file is committed with the cells, because the next
+session starts from a fresh clone, and removed once the cell is written.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from goalbank.fileio import atomic_write_bytes
+from goalbank.protocol import PolicyAdapter
+
+
+def progress_path(cell: Path) -> Path:
+    return cell.with_name(f"{cell.stem}.progress.safetensors")
+
+
+def save_progress(path: Path, adapter: PolicyAdapter, state: dict[str, Any]) -> None:
+    """The weights of every module of `adapter` and `state` (JSON), in one file written atomically."""
+    from safetensors.torch import save
+
+    tensors = {f"{i}.{name}": t.detach().clone().contiguous()
+               for i, m in enumerate(adapter.modules()) for name, t in m.state_dict().items()}  # fmt: skip
+    atomic_write_bytes(path, save(tensors, metadata={"state": json.dumps(state, default=str)}))
+
+
+def load_progress(path: Path, adapter: PolicyAdapter) -> dict[str, Any] | None:
+    """Load the saved weights into `adapter` and return the saved state; None if there is none."""
+    if not path.exists():
+        return None
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        state = json.loads(f.metadata()["state"])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no iterator)
+    for i, m in enumerate(adapter.modules()):
+        prefix = f"{i}."
+        m.load_state_dict({k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)})
+    adapter.forget_fingerprint()
+    return state
+
+
+__all__ = ["load_progress", "progress_path", "save_progress"]
