@@ -1,12 +1,12 @@
 """A long run's progress between its iterations, so a stop costs at most one iteration.
 
 An MTL run is one cell of about an hour; a session that ends mid-run used to lose all of it.
-After each iteration the run writes its policy's weights and its JSON-able state to
-`<cell>.progress.safetensors` (atomically, under the cell's claim), and a later attempt at the
-same cell continues from there. The run is deterministic given the weights and its state
-(rollout and pairing seeds come from the task seed and iteration), so a resumed run gives the
-result an uninterrupted one would. The file is committed with the cells, because the next
-session starts from a fresh clone, and removed once the cell is written.
+After each iteration the run writes its policy's weights and its JSON-able state (one outcome
+per iteration done) to `<cell>.progress.safetensors`, atomically and under the cell's claim,
+and a later attempt at the same cell continues from there. The run is deterministic given the
+weights and its state (rollout and pairing seeds come from the task seed and iteration), so a
+resumed run gives the result an uninterrupted one would. The file is committed with the cells,
+because the next session starts from a fresh clone, and removed once the cell is written.
 """
 
 from __future__ import annotations

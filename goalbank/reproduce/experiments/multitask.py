@@ -43,24 +43,22 @@ def mtl_run(runner: Runner, seed: int, lr: float, saved: Path | None = None) -> 
     adapter = runner.adapter(specs[0])
     goals = {s.name: adapter.initial_goal(s.prompt).detach() for s in specs}
     cfgs = {s.name: runner.tune_config(s, seed) for s in specs}
-    state = {"done": 0, "offsets": {s.name: 0 for s in specs}, "outcomes": [], "iterations": [], "seconds": 0.0}
-    state = (load_progress(saved, adapter) if saved else None) or state
+    state = (load_progress(saved, adapter) if saved else None) or {
+        "offsets": {s.name: 0 for s in specs}, "outcomes": [], "iterations": [], "seconds": 0.0}  # fmt: skip
     offsets, outcomes, iterations = state["offsets"], state["outcomes"], state["iterations"]
     t0 = time.perf_counter() - state["seconds"]  # a resumed run's time includes its earlier attempts
-    stopped = any(o.startswith("stopped") for o in outcomes)
-    for it in range(state["done"] + 1, runner.cfg.iterations + 1):
-        if stopped:
+    for it in range(len(outcomes) + 1, runner.cfg.iterations + 1):  # one outcome per iteration done
+        if outcomes and outcomes[-1].startswith("stopped"):
             break
         try:
             info = multitask_iteration(adapter, specs, goals, cfgs, lr, it, offsets, runner.progress)
         except NoPreferenceSignalError as e:
             outcomes.append(f"stopped: {e.message}")
-            stopped = True
         else:
             outcomes.append(info["outcome"])
             iterations.append(info)  # rollouts, pairs and the optimisation per iteration: the data MTL saw
         if saved:
-            save_progress(saved, adapter, {**state, "done": it, "seconds": time.perf_counter() - t0})
+            save_progress(saved, adapter, {**state, "seconds": time.perf_counter() - t0})
     final = {s.name: runner.evaluate(adapter, s, goals[s.name], f"MTL {s.name}") for s in specs}
     sweep = sum(runner.sweep_score(adapter, s, goals[s.name]) for s in specs) / len(specs)
     return {"lr": lr, "final": final, "outcomes": outcomes, "iterations": iterations, "sweep_score": sweep,
@@ -116,10 +114,12 @@ def paper_table(rows: list[dict[str, Any]], seed: int) -> list[str]:
     body = [[r["task"], *(score(r[m][s]) for s in splits for m in METHODS)] for r in mine]
     pooled = {(m, s): np.concatenate([r[m][s] for r in mine]) for m in METHODS for s in splits}
     body.append(["average", *(score(pooled[m, s]) for s in splits for m in METHODS)])
-    gaps = "; ".join(f"PGT − {METHODS[m]} " + ", ".join(f"{s} {diff_text(diff(pooled['pgt', s], pooled[m, s]))}"
-                                                         for s in splits) for m in ("mtl", "ensemble"))  # fmt: skip
+
+    def gap(m: str) -> str:
+        return ", ".join(f"{s} {diff_text(diff(pooled['pgt', s], pooled[m, s]))}" for s in splits)
+
     return [*table(["task", *(f"{s} {name}" for s in splits for name in METHODS.values())], body), "",
-            f"Average, paired: {gaps}."]
+            f"Average, paired: PGT − MTL {gap('mtl')}; PGT − ensemble {gap('ensemble')}."]
 
 
 def render(result: dict[str, Any]) -> list[str]:
