@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import faulthandler
+import signal
 import warnings
 
 import typer
@@ -43,7 +45,10 @@ label_commands.register(app)
 
 
 def main() -> None:
-    """Entry point: run the app, turning goalbank errors into a message and an exit code."""
+    """Entry point: run the app, turning goalbank errors into a message and an exit code.
+    `kill -USR1 PID` prints where every thread of a long command is, without stopping it."""
+    if hasattr(signal, "SIGUSR1"):  # not on Windows
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         rc = app(standalone_mode=False)
         if isinstance(rc, int) and rc:  # click returns typer.Exit codes in non-standalone mode

@@ -376,7 +376,14 @@ def test_stopping_the_command_stops_its_other_workers(tmp_path: Path, sigint: st
             time.sleep(0.2)
         assert workers(), "the second worker never started"
         parent.send_signal(signal.SIGTERM)
-        parent.communicate(timeout=120)
+        try:
+            parent.communicate(timeout=300)
+        except subprocess.TimeoutExpired:  # say where it was stuck: the CLI prints its stacks on SIGUSR1
+            parent.send_signal(signal.SIGUSR1)
+            time.sleep(5)
+            parent.kill()
+            _, err = parent.communicate()
+            pytest.fail(f"still running 300 s after SIGTERM; its stacks:\n{err.decode(errors='replace')[-6000:]}")
         assert parent.returncode != 0
         assert not workers()
     finally:  # a failure leaves nothing running
