@@ -8,7 +8,7 @@ episodes that reach the yellow ball and, between those, keep clear of the walls
 benchmarks/results/people_ranked.json.
 
     python benchmarks/people_ranked.py [--rollouts 40] [--labels 120] [--episodes 40] [--seed 0] [--rounds 1]
-                                       [--pairs balanced|uncertain] [--labelled-pairs answers|ranked]
+                                       [--pairs balanced|uncertain] [--labelled-pairs answers|ranked] [--threads 1]
 
 With --rounds K, each round after the first rolls out from the previous round's tuned goal
 (`goalbank tune --from`), as PGT iterates; the blind comparison is the last round's goal
@@ -114,6 +114,9 @@ def main() -> None:
                     help="which pairs each round tunes on (default: the task's)")
     ap.add_argument("--pairs", default=None, choices=tuple(PAIR_RULES),
                     help="the tuning rounds' pair rule on the page (default: the page's, uncertain)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads in every tune and label process: float rounding differs between thread "
+                    "counts, and five rounds of tuning turn that into a different result (docs/labelling.md)")
     ap.add_argument("--out", type=Path, default=RESULTS / "people_ranked.json")
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
@@ -124,7 +127,7 @@ def main() -> None:
     t0 = time.time()
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=shutil.which("chromium"), args=["--no-sandbox"])
-        env = {**os.environ, "GOALBANK_HOME": f"{tmp}/bank", "COLUMNS": "200"}
+        env = {**os.environ, "GOALBANK_HOME": f"{tmp}/bank", "COLUMNS": "200", "OMP_NUM_THREADS": str(args.threads)}
         rounds: list[dict[str, Any]] = []
         start: list[str] = []  # round 1 starts from the prompt, later rounds from the last tuned goal
         seen: set[Path] = set()
@@ -184,6 +187,7 @@ def main() -> None:
     result = {"task": TASK, "rater": "scripted (stands in for a person; hidden criterion: success, then wall "
               "clearance)", "rollouts": args.rollouts, "tuning_labels": answered, "comparisons": compared,
               "tuned": tuned, "rounds": rounds, "versions": refs, "ratings": evaluation, "hidden_criterion": crit,
+              "threads": args.threads,
               "ratings_table": table, "seconds": round(time.time() - t0, 1),
               "command": command_line(args)}
     args.out.parent.mkdir(parents=True, exist_ok=True)
