@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import signal
 import warnings
@@ -48,7 +49,8 @@ def main() -> None:
     """Entry point: run the app, turning goalbank errors into a message and an exit code.
     `kill -USR1 PID` prints where every thread of a long command is, without stopping it."""
     if hasattr(signal, "SIGUSR1"):  # not on Windows
-        faulthandler.register(signal.SIGUSR1, all_threads=True)
+        with contextlib.suppress(AttributeError, ValueError, OSError, RuntimeError):  # stderr without a file
+            faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         rc = app(standalone_mode=False)
         if isinstance(rc, int) and rc:  # click returns typer.Exit codes in non-standalone mode
