@@ -115,10 +115,12 @@ def main() -> None:
     ap.add_argument("--pairs", default=None, choices=tuple(PAIR_RULES),
                     help="the tuning rounds' pair rule on the page (default: the page's, uncertain)")
     ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads in every tune and label process: float rounding differs between thread "
-                    "counts, and five rounds of tuning turn that into a different result (docs/labelling.md)")
+                    help="torch threads in every tune and label process: on two, the same seed gave different "
+                    "five-round results on a busy and an idle machine; on one it did not (docs/labelling.md)")
     ap.add_argument("--out", type=Path, default=RESULTS / "people_ranked.json")
     args = ap.parse_args()
+    if args.threads < 1:
+        ap.error(f"--threads must be at least 1, not {args.threads}")
     from playwright.sync_api import sync_playwright
 
     from goalbank.labelling.scripted import label_pairs
