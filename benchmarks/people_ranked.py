@@ -116,7 +116,8 @@ def main() -> None:
                     help="the tuning rounds' pair rule on the page (default: the page's, uncertain)")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch threads in every tune and label process: on two, the same seed gave different "
-                    "five-round results on a busy and an idle machine; on one it did not (docs/labelling.md)")
+                    "five-round results on two days' machines; on one, two runs under different loads did "
+                    "not (docs/labelling.md)")
     ap.add_argument("--out", type=Path, default=RESULTS / "people_ranked.json")
     args = ap.parse_args()
     if args.threads < 1:
