@@ -159,7 +159,7 @@ def main() -> None:
             browser.close()
             result = {"task": TASK, "outcome": "no tuned goal: no checkpoint beat the prompt on held-out labelled "
                       "pairs", "rollouts": args.rollouts, "tuning_labels": answered, "tuned": tuned,
-                      "rounds": rounds,
+                      "rounds": rounds, "threads": args.threads,
                       "seconds": round(time.time() - t0, 1), "command": command_line(args)}
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(result, indent=1, default=str))

@@ -633,3 +633,31 @@ def test_an_mtl_run_cut_short_resumes_from_its_last_iteration_with_the_uninterru
         return {k: v for k, v in json.loads(json.dumps(result, default=str)).items() if k != "seconds"}
 
     assert same(resumed) == same(whole)
+
+
+def test_a_progress_file_from_another_policy_is_a_clear_error_that_loads_nothing(tmp_path) -> None:
+    """Resuming from weights of a different shape would be a different run, or a traceback."""
+    import torch
+
+    from goalbank.reproduce.progress import ProgressMismatchError, load_progress, save_progress
+
+    class Adapter:
+        def __init__(self, *sizes: int) -> None:
+            self.layers = [torch.nn.Linear(n, 2) for n in sizes]
+
+        def modules(self):
+            return self.layers
+
+        def forget_fingerprint(self) -> None:
+            pass
+
+    saved = tmp_path / "cell.progress.safetensors"
+    save_progress(saved, Adapter(3), {"outcomes": ["improved"]})
+    for other in (Adapter(4), Adapter(3, 3)):
+        before = [t.clone() for m in other.modules() for t in m.state_dict().values()]
+        with pytest.raises(ProgressMismatchError, match="different policy") as e:
+            load_progress(saved, other)
+        assert "delete that file" in str(e.value)
+        after = [t for m in other.modules() for t in m.state_dict().values()]
+        assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))  # nothing loaded
+    assert load_progress(saved, Adapter(3)) == {"outcomes": ["improved"]}

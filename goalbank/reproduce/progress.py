@@ -15,8 +15,18 @@ import json
 from pathlib import Path
 from typing import Any
 
+from goalbank.errors import GoalbankError
 from goalbank.fileio import atomic_write_bytes
 from goalbank.protocol import PolicyAdapter
+
+
+class ProgressMismatchError(GoalbankError):
+    """A progress file whose weights do not fit this policy: resuming from it would be a different run."""
+
+    def __init__(self, path: Path, why: str) -> None:
+        super().__init__(f"{path} was saved by a different policy ({why})",
+                         hint="delete that file to restart its run from the first iteration; nothing else is lost")
+        self.path = path
 
 
 def progress_path(cell: Path) -> Path:
@@ -41,11 +51,17 @@ def load_progress(path: Path, adapter: PolicyAdapter) -> dict[str, Any] | None:
     with safe_open(str(path), framework="pt") as f:
         state = json.loads(f.metadata()["state"])
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no iterator)
-    for i, m in enumerate(adapter.modules()):
+    modules = list(adapter.modules())
+    wanted = {f"{i}.{name}": tuple(t.shape) for i, m in enumerate(modules) for name, t in m.state_dict().items()}
+    found = {k: tuple(t.shape) for k, t in tensors.items()}
+    if found != wanted:  # checked before loading anything: torch would load the weights that fit
+        odd = sorted(set(found) ^ set(wanted)) or sorted(k for k in found if found[k] != wanted[k])
+        raise ProgressMismatchError(path, f"weights that differ from this policy's: {', '.join(odd[:3])}")
+    for i, m in enumerate(modules):
         prefix = f"{i}."
         m.load_state_dict({k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)})
     adapter.forget_fingerprint()
     return state
 
 
-__all__ = ["load_progress", "progress_path", "save_progress"]
+__all__ = ["ProgressMismatchError", "load_progress", "progress_path", "save_progress"]
