@@ -43,7 +43,8 @@ def save_progress(path: Path, adapter: PolicyAdapter, state: dict[str, Any]) -> 
 
 
 def load_progress(path: Path, adapter: PolicyAdapter) -> dict[str, Any] | None:
-    """Load the saved weights into `adapter` and return the saved state; None if there is none."""
+    """Load the saved weights into `adapter` and return the saved state; None if there is none.
+    Raises ProgressMismatchError, loading nothing, if the weights do not fit `adapter`."""
     if not path.exists():
         return None
     from safetensors import safe_open
