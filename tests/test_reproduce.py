@@ -636,28 +636,26 @@ def test_an_mtl_run_cut_short_resumes_from_its_last_iteration_with_the_uninterru
 
 
 def test_a_progress_file_from_another_policy_is_a_clear_error_that_loads_nothing(tmp_path) -> None:
-    """Resuming from weights of a different shape would be a different run, or a traceback."""
+    """Resuming from another policy's weights would be a different run, or a traceback. A wider
+    input leaves every other layer loadable, which torch would have loaded; an extra module adds keys."""
     import torch
+    from goalbank.adapters.toy.adapter import ToyAdapter
+    from goalbank.adapters.toy.configuration_toy import ToyPolicyConfig
+    from goalbank.adapters.toy.modeling_toy import ToyPolicy
 
     from goalbank.reproduce.progress import ProgressMismatchError, load_progress, save_progress
 
-    class Adapter:
-        def __init__(self, *sizes: int) -> None:
-            self.layers = [torch.nn.Linear(n, 2) for n in sizes]
-
+    class TwoPolicies(ToyAdapter):
         def modules(self):
-            return self.layers
-
-        def forget_fingerprint(self) -> None:
-            pass
+            return [self.policy, ToyPolicy(ToyPolicyConfig(seed=1))]
 
     saved = tmp_path / "cell.progress.safetensors"
-    save_progress(saved, Adapter(3), {"outcomes": ["improved"]})
-    for other in (Adapter(4), Adapter(3, 3)):
+    save_progress(saved, ToyAdapter(ToyPolicyConfig(seed=2)), {"outcomes": ["improved"]})
+    for other in (ToyAdapter(ToyPolicyConfig(max_length=32)), TwoPolicies()):
         before = [t.clone() for m in other.modules() for t in m.state_dict().values()]
         with pytest.raises(ProgressMismatchError, match="different policy") as e:
             load_progress(saved, other)
         assert "delete that file" in str(e.value)
         after = [t for m in other.modules() for t in m.state_dict().values()]
         assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))  # nothing loaded
-    assert load_progress(saved, Adapter(3)) == {"outcomes": ["improved"]}
+    assert load_progress(saved, ToyAdapter()) == {"outcomes": ["improved"]}

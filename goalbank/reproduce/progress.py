@@ -33,12 +33,16 @@ def progress_path(cell: Path) -> Path:
     return cell.with_name(f"{cell.stem}.progress.safetensors")
 
 
+def module_weights(adapter: PolicyAdapter) -> dict[str, Any]:
+    """Every module's state under `<module index>.<name>`: the file's layout, for saving and checking."""
+    return {f"{i}.{name}": t for i, m in enumerate(adapter.modules()) for name, t in m.state_dict().items()}
+
+
 def save_progress(path: Path, adapter: PolicyAdapter, state: dict[str, Any]) -> None:
     """The weights of every module of `adapter` and `state` (JSON), in one file written atomically."""
     from safetensors.torch import save
 
-    tensors = {f"{i}.{name}": t.detach().clone().contiguous()
-               for i, m in enumerate(adapter.modules()) for name, t in m.state_dict().items()}  # fmt: skip
+    tensors = {k: t.detach().clone().contiguous() for k, t in module_weights(adapter).items()}
     atomic_write_bytes(path, save(tensors, metadata={"state": json.dumps(state, default=str)}))
 
 
@@ -52,13 +56,12 @@ def load_progress(path: Path, adapter: PolicyAdapter) -> dict[str, Any] | None:
     with safe_open(str(path), framework="pt") as f:
         state = json.loads(f.metadata()["state"])
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no iterator)
-    modules = list(adapter.modules())
-    wanted = {f"{i}.{name}": tuple(t.shape) for i, m in enumerate(modules) for name, t in m.state_dict().items()}
+    wanted = {k: tuple(t.shape) for k, t in module_weights(adapter).items()}
     found = {k: tuple(t.shape) for k, t in tensors.items()}
     if found != wanted:  # checked before loading anything: torch would load the weights that fit
         odd = sorted(set(found) ^ set(wanted)) or sorted(k for k in found if found[k] != wanted[k])
         raise ProgressMismatchError(path, f"weights that differ from this policy's: {', '.join(odd[:3])}")
-    for i, m in enumerate(modules):
+    for i, m in enumerate(adapter.modules()):
         prefix = f"{i}."
         m.load_state_dict({k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)})
     adapter.forget_fingerprint()
