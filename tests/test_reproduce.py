@@ -318,9 +318,18 @@ def test_config_json_keeps_the_command_that_made_the_folder_and_lists_every_late
     config = json.loads(path.read_text())
     assert config["command"] == "goalbank reproduce --workers 2"  # a re-render does not replace it
     assert config["commands"] == ["goalbank reproduce --workers 2", "goalbank reproduce --only continual"]
+    before = torch.get_num_threads()
+    try:  # a process on another thread count joins the list: an exact rerun needs each count used
+        torch.set_num_threads(before + 1)
+        record_config(path, full, "goalbank reproduce --workers 2")
+    finally:
+        torch.set_num_threads(before)
+    config = json.loads(path.read_text())
+    assert config["torch_threads"] == [before, before + 1] and config["torch"] == torch.__version__
     record_config(path, quick_config(), "goalbank reproduce --quick")  # another budget starts afresh
     config = json.loads(path.read_text())
     assert config["commands"] == ["goalbank reproduce --quick"] and config["config"]["quick"] is True
+    assert config["torch_threads"] == [before]
 
 
 def test_a_cell_another_live_process_holds_is_busy_until_that_process_dies(tmp_path: Path) -> None:

@@ -20,6 +20,8 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from goalbank.fileio import atomic_write_bytes, read_json, write_json
 from goalbank.reproduce.cells import CellBusy, CellStore, claimed
 from goalbank.reproduce.config import ReproduceConfig
@@ -92,15 +94,19 @@ def merged(out: Path, protocol: str, results: dict[str, Any], wall: dict[str, fl
 
 def record_config(path: Path, cfg: ReproduceConfig, command: str) -> None:
     """Write the budget, versions and command; a later command on the same budget (a resume, an
-    `--only` re-render) joins `commands` rather than replacing the command that made the folder."""
+    `--only` re-render) joins `commands` rather than replacing the command that made the folder.
+    `torch_threads` lists every intra-op thread count that wrote here: the count moves the starting
+    goals in float rounding, so an exact rerun needs the same one."""
     earlier = read_json(path) if path.exists() else {}
     budget = json.loads(json.dumps(cfg.to_dict(), default=str))  # as read back: tuples are lists
-    commands = earlier.get("commands", [earlier.get("command")]) if earlier.get("config") == budget else []
-    commands = [c for c in commands if c]
+    same = earlier.get("config") == budget
+    commands = [c for c in (earlier.get("commands", [earlier.get("command")]) if same else []) if c]
     if command not in commands:
         commands.append(command)
+    threads = sorted({*(earlier.get("torch_threads", []) if same else []), torch.get_num_threads()})
     write_json(path, {"config": budget, "goalbank": version("goalbank"), "command": commands[0], "commands": commands,
-                      "python": sys.version.split()[0], "machine": platform.platform()})  # fmt: skip
+                      "python": sys.version.split()[0], "torch": torch.__version__, "torch_threads": threads,
+                      "machine": platform.platform()})  # fmt: skip
 
 
 def helped(held: list[Experiment], runner: Runner, cells: CellStore, log: Callable[[str], None],
