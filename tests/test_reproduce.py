@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from goalbank.reproduce.tables import verdict
+from goalbank.reproduce.tables import diff_text, verdict
 
 
 def reproduce_cli(*args: str, timeout: int = 2400) -> subprocess.CompletedProcess:
@@ -668,3 +668,10 @@ def test_a_progress_file_from_another_policy_is_a_clear_error_that_loads_nothing
         after = [t for m in other.modules() for t in m.state_dict().values()]
         assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))  # nothing loaded
     assert load_progress(saved, ToyAdapter()) == {"outcomes": ["improved"]}
+
+
+def test_a_significant_difference_never_prints_a_bound_that_reads_as_zero() -> None:
+    assert diff_text({"mean": 0.008, "lo": 0.0004, "hi": 0.016}) == "+0.0080 [+0.0004, +0.0160]"
+    assert diff_text({"mean": -0.01, "lo": -0.02, "hi": -0.00002}) == "-0.01000 [-0.02000, -0.00002]"
+    assert diff_text({"mean": 0.004, "lo": -0.004, "hi": 0.012}) == "+0.004 [-0.004, +0.012]"  # noise: 3 decimals
+    assert diff_text({"mean": 0.05, "lo": 0.02, "hi": 0.08}) == "+0.050 [+0.020, +0.080]"

@@ -34,7 +34,12 @@ def diff(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
 
 
 def diff_text(d: dict[str, Any]) -> str:
-    return f"{d['mean']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}]"
+    """Three decimals, more where a significant CI's bound would print as 0 and read as noise."""
+    edge = d["lo"] if d["lo"] > 0 else d["hi"] if d["hi"] < 0 else None
+    digits = 3
+    while edge is not None and round(abs(edge), digits) == 0 and digits < 6:
+        digits += 1
+    return f"{d['mean']:+.{digits}f} [{d['lo']:+.{digits}f}, {d['hi']:+.{digits}f}]"
 
 
 def relative(before: Sequence[float], after: Sequence[float]) -> str:
