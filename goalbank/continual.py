@@ -161,9 +161,8 @@ def run_goalbank_sequence(
     for spec in specs:
         report = tune(spec, adapter, bank, cfg, progress=progress, log=log, runs_root_dir=runs_root_dir)
         notes += [f"{spec.name}: {n}" for n in report.notes]
-        accepted = [it["version"] for it in report.iterations if it.get("version") is not None]
-        if accepted:
-            goals[spec.name] = bank.get(f"{spec.name}:v{accepted[-1]}").goal  # read back from the bank
+        if report.final_version is not None:  # an accepted iteration, or the stored starting point
+            goals[spec.name] = bank.get(f"{spec.name}:v{report.final_version}").goal  # read back from the bank
         # re-evaluated, never copied: this is the proof of no forgetting
         rows.append(evaluate_all_tasks(adapter, specs, goals, cfg, split, episodes, progress, "goal"))
     return CLMatrix(

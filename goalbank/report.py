@@ -46,6 +46,14 @@ class TuneReport:
             )
         return rows
 
+    @property
+    def final_version(self) -> int | None:
+        """The version this run leaves the task with: its last accepted iteration, else its stored
+        starting point; None when it kept the prompt (`prompt_version`). One rule for every caller,
+        because a run whose iterations all stayed unchanged still ends on its starting point."""
+        stored = [it["version"] for it in self.iterations if it.get("version") is not None]
+        return stored[-1] if stored else self.start_version
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "task": self.task,
@@ -55,6 +63,7 @@ class TuneReport:
             "preflight": self.preflight,
             "start": self.start,
             "start_version": self.start_version,
+            "final_version": self.final_version,
             "stopped": self.stopped,
             "tagged": self.tagged,
             "notes": self.notes,

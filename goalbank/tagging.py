@@ -21,7 +21,7 @@ def tag_if_better(bank: Any, task: str, report: TuneReport, alias: str, log: Cal
     # With no accepted iteration it is the stored starting point, whose scores every row carries.
     best = stored[-1] if stored else len(rows) - 1
     diff, p = rows[best]["diff"], rows[best]["p"]
-    version = report.iterations[best]["version"] if stored else report.start_version
+    version = report.final_version
     if diff.lo > 0 and p < 0.05:
         if bank.aliases(task).get(alias) == version:
             log(f"{task}@{alias} already points to v{version}")

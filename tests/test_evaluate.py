@@ -175,15 +175,42 @@ def test_cl_metrics_on_a_known_case() -> None:
     assert d["bwt"]["mean"] == pytest.approx(-0.25) and d["forgetting"]["a"]["mean"] == pytest.approx(0.5)
 
 
+def assert_scored_with_the_banks_final_goal(matrix: CLMatrix, specs: list, bank: GoalBank, cfg: TuneConfig,
+                                            episodes: int) -> None:
+    """After stage i, task i's score is that of the newest version its tune left in the bank."""
+    for stage, spec in enumerate(specs):
+        latest = bank.get(bank.infos(spec.name)[-1].ref)  # prompt, then start, then accepted iterations
+        assert latest.meta.method != "prompt", spec.name  # a tuned goal or a start to score, not the prompt
+        mine = evaluate_goal(ToyAdapter(), spec, latest.goal, "id", episodes, envs=cfg.envs, workers=cfg.workers,
+                             pool=cfg.pool)  # fmt: skip
+        assert np.array_equal(matrix.values[stage][stage], mine.values), spec.name
+
+
+def test_sequence_scores_a_task_whose_iterations_changed_nothing_with_its_stored_starting_point(tmp_path: Path) -> None:
+    """A tune that starts from the canonical phrase and keeps it (every iteration unchanged) leaves
+    the task on that start, not the prompt; the matrix used to score the prompt's goal."""
+    specs = [load_task("toy_right"), load_task("toy_left")]
+    over = {**SMALL, "start_from": "best", "lr": 1e-12}  # a step too small for any checkpoint to beat the reference
+    cfg = TuneConfig.resolve(ToyAdapter(), overrides=over)
+    bank = GoalBank(tmp_path / "bank")
+    gb = run_goalbank_sequence(specs, ToyAdapter(), bank, cfg, episodes=200, log=lambda m: None)
+    for spec in specs:
+        assert [i.meta.method for i in bank.infos(spec.name)] == ["prompt", "start"], spec.name
+    assert_scored_with_the_banks_final_goal(gb, specs, bank, cfg, 200)
+    prompts = [evaluate_goal(ToyAdapter(), s, ToyAdapter().initial_goal(s.prompt), "id", 200, envs=cfg.envs,
+                             workers=cfg.workers, pool=cfg.pool).values.mean() for s in specs]  # fmt: skip
+    assert gb.values[1][1].mean() > prompts[1] + 0.2  # the start's score, well clear of the prompt's
+
+
 def test_goalbank_sequence_forgets_nothing_and_finetuning_does(tmp_path: Path) -> None:
     from goalbank.baselines.full_finetune import run_finetune_sequence
 
     specs = [load_task("toy_right"), load_task("toy_left")]
     cfg = TuneConfig.resolve(ToyAdapter(), overrides={**SMALL, "iterations": 2, "length_normalize": False})
-    gb = run_goalbank_sequence(
-        specs, ToyAdapter(), GoalBank(tmp_path / "bank"), cfg, episodes=200, log=lambda m: None
-    )
+    bank = GoalBank(tmp_path / "bank")
+    gb = run_goalbank_sequence(specs, ToyAdapter(), bank, cfg, episodes=200, log=lambda m: None)
     assert np.array_equal(gb.values[0][0], gb.values[1][0])  # re-evaluated, identical: zero forgetting
+    assert_scored_with_the_banks_final_goal(gb, specs, bank, cfg, 200)
     assert gb.forgetting()["toy_right"].mean == 0.0
     ft = run_finetune_sequence(specs, ToyAdapter(), cfg, lr=0.01, episodes=200)
     assert ft.forgetting()["toy_right"].lo > 0.2  # full fine-tuning on toy_left destroyed toy_right

@@ -71,8 +71,7 @@ def cell_from_report(policy: str, task: str, metric: str, report: Any) -> SkillF
     from goalbank.stats import paired_diff_ci
 
     cell = SkillForgeCell(policy, task, metric, stopped=report.stopped)
-    its = [it for it in report.iterations if it.get("version")]
-    cell.version = its[-1]["version"] if its else None
+    cell.version = report.final_version  # the last accepted iteration, else the stored start
     for split in SPLITS:
         base = report.baseline.get(split)
         if base is None:
@@ -98,7 +97,7 @@ def prompt_only_report(run_dir: Path, why: str) -> SimpleNamespace:
     if not records:
         raise GoalbankError(f"{run_dir}: the tune stopped before evaluating the prompt ({why})")
     baseline = {s: SplitResult.from_record(s, rec) for s, rec in records.items()}
-    return SimpleNamespace(baseline=baseline, evals=[], iterations=[], stopped=why)
+    return SimpleNamespace(baseline=baseline, evals=[], iterations=[], stopped=why, final_version=None)
 
 
 def run_skillforge(
