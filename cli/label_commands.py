@@ -81,7 +81,7 @@ def label(
     rater: Annotated[str, typer.Option(help="Your name, recorded with every answer.")] = "",
     pairs: Annotated[str, typer.Option(
         help="A tuning round's pair rule: uncertain (the pair the ratings are least sure of) | balanced "
-             "(each rollout judged about equally often, against a random opponent).")] = "uncertain",
+             "(each rollout judged about equally often, against one of the least-judged it has not met).")] = "uncertain",
     host: Annotated[str, typer.Option(help="Address to bind (keep 127.0.0.1 unless you mean it).")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="Port to serve on.")] = 8765,
     runs_root: Annotated[Path | None, typer.Option(help="Where run folders go (default: BANK/runs).",

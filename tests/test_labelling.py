@@ -15,7 +15,7 @@ import pytest
 from goalbank.errors import GoalbankError
 from goalbank.labelling.choice import next_comparison, next_pair
 from goalbank.labelling.ratings import VERSION_TAU, decisive_counts, rate, rate_versions
-from goalbank.labelling.store import LabelStore
+from goalbank.labelling.store import Label, LabelStore
 from goalbank.pairs import load_labelled_pairs
 
 pytest.importorskip("starlette")
@@ -95,6 +95,15 @@ def test_version_ratings_do_not_depend_on_the_order_of_the_answers(tmp_path: Pat
     averaged = [rate_versions(s.labels(), key) for s in (forward, backward)]
     assert averaged[0] == averaged[1] and averaged[0]["v2"].mu > averaged[0]["v1"].mu
     assert min(one_pass) < averaged[0]["v2"].mu < max(one_pass)
+
+
+def test_version_ratings_are_order_free_for_answers_alike_but_for_their_answer() -> None:
+    """A store lets a rater judge a pair once, but `rate_versions` takes any labels (a merged
+    export, a script's): answers alike but for their answer used to keep their arrival order."""
+    answers = ["left"] * 12 + ["right"] * 5 + ["equal"] * 3
+    labels = [Label(str(i), "bo", float(i), "a0", "b0", a, "compare") for i, a in enumerate(answers)]
+    key = {"a0": "v2", "b0": "v1"}
+    assert rate_versions(labels, key) == rate_versions(labels[::-1], key)
 
 
 def test_balanced_rule_judges_every_rollout_about_equally_and_never_repeats_a_pair(tmp_path: Path) -> None:

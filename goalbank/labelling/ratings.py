@@ -14,8 +14,8 @@ sigma settles near 1.2 however many comparisons are made, so the verdict rule co
 openskill's update is online, so one pass over the answers gives a mu that depends on their
 order; the order of a blind comparison's answers is arbitrary. Versions are therefore rated as
 the mean over `VERSION_ORDERINGS` shuffles of the answers (from a canonical order and a fixed seed,
-so a rating is a function of the set of answers alone). One pass of one comparison's real answers cleared the verdict
-rule in 61 of 200 orderings.
+so a rating is a function of the set of answers alone). One pass over answers with one
+comparison's counts cleared the verdict rule in 64 of 200 orderings (benchmarks/rating_rules.py).
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def rate_versions(labels: Iterable[Label], key: dict[str, str]) -> dict[str, Rat
     """Order-free ratings of goal versions: tau = 0, mu and sigma averaged over shuffles of the
     answers (see the module docstring)."""
     answers = sorted((lab for lab in labels if lab.answer != "skip" and key[lab.left] != key[lab.right]),
-                     key=lambda lab: (lab.rater, lab.left, lab.right))  # the set of answers, not their arrival order
+                     key=lambda lab: (lab.rater, lab.left, lab.right, lab.answer))  # the set of answers, not their arrival order
     rng = random.Random(ORDERING_SEED)
     runs = []
     for _ in range(VERSION_ORDERINGS):
