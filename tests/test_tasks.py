@@ -176,12 +176,16 @@ def test_env_options_page_lists_every_key_of_every_schema(tmp_path: Path) -> Non
     """docs/env-options.md is where an invalid key's error points: it must list every key as the schema says."""
     from goalbank.adapters.babyai import task_options as babyai_options
     from goalbank.adapters.lerobot_envs import spec as lerobot_spec
+    from goalbank.adapters.minecraft import spec as minecraft_spec
     from goalbank.adapters.toy import task_options as toy_options
 
     page = (Path(__file__).resolve().parents[1] / "docs" / "env-options.md").read_text()
     for schema in (babyai_options.OPTIONS, toy_options.OPTIONS):
         for key, option in schema.items():
             assert f"| `{key}` | {option.describe()} |" in page, key
+    assert set(minecraft_spec.MEANINGS) == set(minecraft_spec.OPTIONS)  # every checked key has its meaning
+    for key, meaning in minecraft_spec.MEANINGS.items():
+        assert f"| `{key}` | {meaning} |" in page, key
     for key, (typ, suites, meaning) in lerobot_spec.OPTIONS.items():
         (row,) = [line for line in page.splitlines() if line.startswith(f"| `{key}` |")]
         which = "all" if suites == lerobot_spec.SUITES else "LIBERO" if suites == lerobot_spec.LIBERO_SUITES else suites[0]

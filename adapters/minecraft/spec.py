@@ -119,6 +119,21 @@ _CHECKS = {
     "world_seed": lambda v: [] if _is_int(v) and v >= 0 else ["world_seed must be a non-negative integer"],
 }
 OPTIONS = tuple(_CHECKS)
+#: what each key does, in MineStudio's terms: docs/env-options.md lists exactly these (a test checks)
+MEANINGS = {
+    "init_commands": "list of str: chat commands run after each reset (e.g. `/time set day`), by MineStudio's CommandsCallback",
+    "init_inventory": "list of { slot = 0..35 or 'random', type = item, quantity = int or 'random' }: items given after each reset (InitInventoryCallback)",
+    "summon_mobs": "list of { name, number, range_x = [low, high], range_z = [low, high] }: mobs summoned around the player after each reset (SummonMobsCallback)",
+    "biomes": "non-empty list of str: the spawn biome is the first; with `fast_reset`, one of them on every reset after the first",
+    "random_tp_range": "int >= 0, default 1000: `fast_reset` teleports within ±range/2 blocks in x and z",
+    "fast_reset": "bool, default false: after the first reset, kill the player, clear mobs and items, reset time and weather and teleport to one of `biomes` instead of regenerating the world (FastResetCallback)",
+    "masked_actions": "table of action name = int: actions forced on every step (e.g. { inventory = 0 }; MaskActionsCallback)",
+    "success_reward": "number, default 1: an episode succeeds when its return reaches this",
+    "rewards": "list of { event, objects, reward, max_reward_times, identity (optional) }: RewardsCallback's payments; event is one of "
+               + ", ".join(EVENTS) + "; identities must be distinct (payments are capped per identity)",
+    "obs_size": "[height, width] of positive ints: the frame size (normally set by the policy: GROOT 224x224, STEVE-1 128x128)",
+    "world_seed": "int >= 0: the world seed of every episode, in place of the episode's own seed",
+}  # fmt: skip
 
 
 def validate_options(options: dict[str, Any]) -> list[str]:
