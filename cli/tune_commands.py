@@ -71,6 +71,17 @@ def summary_notes(report: Any) -> list[str]:
     return notes
 
 
+def final_goal_line(report: Any) -> str:
+    """Which version the run leaves the task on: "unchanged" rows keep the goal before them, which
+    may be a stored starting point that the table has no row for."""
+    version = report.final_version
+    if version is None:
+        return f"goal: {report.task} keeps its prompt's goal" + (f" (v{report.prompt_version})" if report.prompt_version else "")
+    mine = [it for it in report.iterations if it.get("version") == version]
+    what = f"iteration {mine[-1]['iteration']}" if mine else f"the starting point, {report.start.get('label', 'not the prompt')}"
+    return f"goal: {report.task}:v{version} ({what})"
+
+
 TaskOption = Annotated[
         str, typer.Argument(help="Task name (see `goalbank tasks`) or path to a task .toml.")
     ]
@@ -254,6 +265,7 @@ def print_report(report: Any, plot: Path | None, json_out: bool) -> None:
     console.print(summary_table(report))
     for line in summary_notes(report):
         console.print(line, highlight=False)
+    console.print(final_goal_line(report), highlight=False)
     for note in report.notes:
         if not note.startswith("pre-flight:"):  # printed once, when the run began
             console.print(f"[yellow]note:[/] {note}")

@@ -50,6 +50,19 @@ def test_tune_end_to_end(tmp_path: Path) -> None:
     rows = [line for line in table.stdout.splitlines() if re.match(r"\s+(id|ood)\s+(prompt|iter \d+)\s", line)]
     assert all(len(line) <= 80 for line in table.stdout.splitlines() if not line.startswith(("run:", "figure:")))
     assert len(rows) == 6 and all(re.search(r"\d\.\d{3} \[\d\.\d{3}, \d\.\d{3}\]", r) for r in rows)  # CIs whole
+    # the version the run leaves the task on, named
+    assert re.search(r"^goal: toy_right(:v\d+ \(iteration \d\)| keeps its prompt's goal \(v\d+\))$", table.stdout, re.M)
+
+
+def test_tune_names_a_kept_starting_point_as_the_tasks_goal(tmp_path: Path) -> None:
+    """Every iteration "unchanged" after a canonical start: the table has no row for the start, so
+    the summary says which version the task is left on."""
+    start = [a for a in SMALL if a not in ("--start-from", "prompt")]
+    r = run_cli("tune", "toy_left", *start, "--lr", "1e-12", bank=tmp_path / "b", env={"COLUMNS": "80"})
+    assert r.returncode == 0, r.stderr[-3000:]
+    infos = GoalBank(tmp_path / "b").infos("toy_left")
+    assert [i.meta.method for i in infos] == ["prompt", "start"]
+    assert f"goal: toy_left:v{infos[-1].meta.version} (the starting point, canonical 'left')" in r.stdout
 
 
 def test_tune_bad_input(tmp_path: Path) -> None:
