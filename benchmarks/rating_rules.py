@@ -61,7 +61,7 @@ def shuffled_passes(won: int, lost: int, equal: int, orderings: int, seed: int) 
             "one_pass_mu_gap": {"min": min(gaps), "max": max(gaps)}, "one_pass_cleared_better": cleared,
             "mean_over_orderings": {k: v.to_dict() for k, v in mean.items()},
             "mean_over_orderings_verdict": verdict(mean["a"].to_dict(), mean["b"].to_dict()),
-            "order_free": all(abs(mean[k].mu - again[k].mu) < 1e-12 for k in mean)}  # fmt: skip
+            "order_free": all(mean[k] == again[k] for k in mean)}  # fmt: skip
 
 
 def main() -> None:

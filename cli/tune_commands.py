@@ -75,6 +75,8 @@ def final_goal_line(report: Any) -> str:
     """Which version the run leaves the task on: "unchanged" rows keep the goal before them, which
     may be a stored starting point that the table has no row for."""
     version = report.final_version
+    if version is None and report.from_version is not None:
+        return f"goal: {report.task}:v{report.from_version} (the goal this run started from, unchanged)"
     if version is None:
         return f"goal: {report.task} keeps its prompt's goal" + (f" (v{report.prompt_version})" if report.prompt_version else "")
     mine = [it for it in report.iterations if it.get("version") == version]
@@ -265,7 +267,7 @@ def print_report(report: Any, plot: Path | None, json_out: bool) -> None:
     console.print(summary_table(report))
     for line in summary_notes(report):
         console.print(line, highlight=False)
-    console.print(final_goal_line(report), highlight=False)
+    console.print(final_goal_line(report), highlight=False, markup=False)  # the label quotes the user's prompt
     for note in report.notes:
         if not note.startswith("pre-flight:"):  # printed once, when the run began
             console.print(f"[yellow]note:[/] {note}")

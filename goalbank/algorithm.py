@@ -267,7 +267,8 @@ def tune(
     check_can_tune(ctx, bank)
     g0, parent = start_goal(spec, adapter, bank, start)
     run = open_run(ctx, bank, g0, start, run_dir, runs_root_dir)
-    report = TuneReport(task=spec.name, adapter=adapter.name, run_dir=str(run.path))
+    report = TuneReport(task=spec.name, adapter=adapter.name, run_dir=str(run.path),
+                        from_version=parent if start is not None else None)
     timed = phase_timer(report.seconds)
     with RunPools(spec, cfg.envs, cfg.workers, cfg.pool) as ctx.pools:  # one pool per split for the run
         measured = not run.has("baseline.json")  # a re-run reads it back: no rate to measure

@@ -22,6 +22,7 @@ class TuneReport:
     preflight: dict[str, Any] = field(default_factory=dict)
     start: dict[str, Any] = field(default_factory=dict)  # the starting point chosen before iteration 1
     start_version: int | None = None  # the start's own version, when it is not the prompt
+    from_version: int | None = None  # the stored goal a `--from` run started from
     stopped: str = ""  # why the loop ended (budget, no significant gain, nothing to prefer, ...)
     tagged: str | None = None
     notes: list[str] = field(default_factory=list)
@@ -48,9 +49,9 @@ class TuneReport:
 
     @property
     def final_version(self) -> int | None:
-        """The version this run leaves the task with: its last accepted iteration, else its stored
-        starting point; None when it kept the prompt (`prompt_version`). One rule for every caller,
-        because a run whose iterations all stayed unchanged still ends on its starting point."""
+        """The newest goal this run stored beyond its prompt: its last accepted iteration, else its
+        stored starting point (a run whose iterations all stayed unchanged still ends there); None
+        when it stored neither, keeping the prompt's goal or the `--from` goal (`from_version`)."""
         stored = [it["version"] for it in self.iterations if it.get("version") is not None]
         return stored[-1] if stored else self.start_version
 
@@ -63,6 +64,7 @@ class TuneReport:
             "preflight": self.preflight,
             "start": self.start,
             "start_version": self.start_version,
+            "from_version": self.from_version,
             "final_version": self.final_version,
             "stopped": self.stopped,
             "tagged": self.tagged,

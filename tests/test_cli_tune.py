@@ -145,3 +145,23 @@ def test_a_task_held_by_another_adapter_fails_before_any_rollout(tmp_path: Path)
     assert "hint:" in r.stderr
     assert not runs.exists() or not any(runs.rglob("*.safetensors"))  # not one episode was collected
     assert bank.versions("toy_right") == [1]
+
+
+def test_final_version_is_the_last_stored_goal_of_the_run() -> None:
+    from goalbank.cli.tune_commands import final_goal_line
+
+    from goalbank.report import TuneReport
+
+    def report(iterations: list[dict], start_version: int | None = None, from_version: int | None = None) -> TuneReport:
+        return TuneReport(task="t", adapter="toy", run_dir="r", prompt_version=None if from_version else 1,
+                          iterations=iterations, start={"label": "canonical 'x'"} if start_version else {},
+                          start_version=start_version, from_version=from_version)  # fmt: skip
+
+    kept, moved = {"iteration": 1, "version": None}, {"iteration": 2, "version": 3}
+    assert report([kept]).final_version is None
+    assert final_goal_line(report([kept])) == "goal: t keeps its prompt's goal (v1)"
+    assert report([kept, kept], start_version=2).final_version == 2
+    assert final_goal_line(report([kept], start_version=2)) == "goal: t:v2 (the starting point, canonical 'x')"
+    assert report([kept, moved, {"iteration": 3, "version": None}], start_version=2).final_version == 3
+    assert final_goal_line(report([kept, moved], start_version=2)) == "goal: t:v3 (iteration 2)"
+    assert final_goal_line(report([kept], from_version=5)) == "goal: t:v5 (the goal this run started from, unchanged)"

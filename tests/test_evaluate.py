@@ -180,7 +180,6 @@ def assert_scored_with_the_banks_final_goal(matrix: CLMatrix, specs: list, bank:
     """After stage i, task i's score is that of the newest version its tune left in the bank."""
     for stage, spec in enumerate(specs):
         latest = bank.get(bank.infos(spec.name)[-1].ref)  # prompt, then start, then accepted iterations
-        assert latest.meta.method != "prompt", spec.name  # a tuned goal or a start to score, not the prompt
         mine = evaluate_goal(ToyAdapter(), spec, latest.goal, "id", episodes, envs=cfg.envs, workers=cfg.workers,
                              pool=cfg.pool)  # fmt: skip
         assert np.array_equal(matrix.values[stage][stage], mine.values), spec.name

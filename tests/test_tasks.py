@@ -194,3 +194,15 @@ def test_env_options_page_lists_every_key_of_every_schema(tmp_path: Path) -> Non
     with pytest.raises(TaskSpecError, match="num_dists") as e:
         load_task_file(bad)
     assert "docs/env-options.md" in e.value.hint and "babyai" in e.value.hint
+
+
+def test_two_minecraft_rewards_with_one_default_identity_are_refused() -> None:
+    """MineStudio caps payments per identity; the check uses the env's own default (event and
+    objects), so two rewards it would merge are refused before any engine starts."""
+    from goalbank.adapters.minecraft.spec import validate_options
+
+    reward = {"event": "mine_block", "objects": ["obsidian"], "reward": 1.0, "max_reward_times": 1}
+    problems = validate_options({"rewards": [reward, {**reward, "reward": 2.0}]})
+    assert any("distinct `identity`" in p for p in problems), problems
+    assert validate_options({"rewards": [{**reward, "identity": "a"}, {**reward, "identity": "b"}]}) == []
+    assert validate_options({"rewards": [reward, {**reward, "objects": ["dirt"]}]}) == []

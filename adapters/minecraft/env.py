@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 from goalbank.adapters.minecraft.engine import require_simulator
+from goalbank.adapters.minecraft.spec import reward_identity
 
 from goalbank.errors import TaskSpecError
 
@@ -60,7 +61,7 @@ def build_callbacks(options: dict[str, Any]) -> list[Any]:
     rewards = [
         {
             "event": r["event"],
-            "identity": r.get("identity", f"{r['event']}:{','.join(r['objects'])}"),
+            "identity": reward_identity(r),
             "objects": list(r["objects"]),
             "reward": float(r["reward"]),
             "max_reward_times": int(r["max_reward_times"]),

@@ -55,10 +55,19 @@ def _check_rewards(v: Any) -> list[str]:
             problems.append(f"{where}.max_reward_times must be a positive integer (the cap)")
         if "identity" in r and not isinstance(r["identity"], str):
             problems.append(f"{where}.identity must be a string")
-    identities = [r.get("identity", str(i)) for i, r in enumerate(v) if isinstance(r, dict)]
+    identities = [reward_identity(r) for r in v if isinstance(r, dict)]
     if len(set(identities)) != len(identities):
-        problems.append("rewards need distinct `identity` values (MineStudio caps payments per identity)")
+        problems.append("rewards need distinct `identity` values (MineStudio caps payments per identity; "
+                        "two rewards on the same event and objects need an explicit `identity` each)")
     return problems
+
+
+def reward_identity(reward: dict[str, Any]) -> str:
+    """The identity MineStudio caps a reward's payments by: the spec's, else its event and objects
+    (what the env passes on, so the check and the env agree)."""
+    objects = reward.get("objects")
+    default = f"{reward.get('event')}:{','.join(objects)}" if _str_list(objects) else repr(objects)
+    return str(reward.get("identity", default))
 
 
 def _check_inventory(v: Any) -> list[str]:

@@ -96,7 +96,8 @@ def record_config(path: Path, cfg: ReproduceConfig, command: str) -> None:
     """Write the budget, versions and command; a later command on the same budget (a resume, an
     `--only` re-render) joins `commands` rather than replacing the command that made the folder.
     `torch_threads` lists every intra-op thread count that wrote here: the count moves the starting
-    goals in float rounding, so an exact rerun needs the same one."""
+    goals in float rounding, so an exact rerun needs the same one. The versions are the latest
+    writer's."""
     earlier = read_json(path) if path.exists() else {}
     budget = json.loads(json.dumps(cfg.to_dict(), default=str))  # as read back: tuples are lists
     same = earlier.get("config") == budget

@@ -71,7 +71,8 @@ def cell_from_report(policy: str, task: str, metric: str, report: Any) -> SkillF
     from goalbank.stats import paired_diff_ci
 
     cell = SkillForgeCell(policy, task, metric, stopped=report.stopped)
-    cell.version = report.final_version  # the last accepted iteration, else the stored start
+    # the version names the goal the scores below are of: with no iteration run, both are the prompt's
+    cell.version = report.final_version if report.evals else None
     for split in SPLITS:
         base = report.baseline.get(split)
         if base is None:
