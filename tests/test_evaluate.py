@@ -196,9 +196,10 @@ def test_sequence_scores_a_task_whose_iterations_changed_nothing_with_its_stored
     for spec in specs:
         assert [i.meta.method for i in bank.infos(spec.name)] == ["prompt", "start"], spec.name
     assert_scored_with_the_banks_final_goal(gb, specs, bank, cfg, 200)
-    prompts = [evaluate_goal(ToyAdapter(), s, ToyAdapter().initial_goal(s.prompt), "id", 200, envs=cfg.envs,
-                             workers=cfg.workers, pool=cfg.pool).values.mean() for s in specs]  # fmt: skip
-    assert gb.values[1][1].mean() > prompts[1] + 0.2  # the start's score, well clear of the prompt's
+    left = specs[1]
+    prompt = evaluate_goal(ToyAdapter(), left, ToyAdapter().initial_goal(left.prompt), "id", 200, envs=cfg.envs,
+                           workers=cfg.workers, pool=cfg.pool).values.mean()  # fmt: skip
+    assert gb.values[1][1].mean() > prompt + 0.2  # the start's score, well clear of the prompt's
 
 
 def test_goalbank_sequence_forgets_nothing_and_finetuning_does(tmp_path: Path) -> None:
