@@ -6,6 +6,8 @@ PIP_FLAGS ?= --disable-pip-version-check -q -c constraints.txt
 EXTRAS ?= test
 DEMO_TASK ?= pickup_blue_box
 DEMO_BANK ?= $(CURDIR)/.demo-bank
+# extra `goalbank tune` options for the demo (the test suite runs a smaller demo through this)
+DEMO_TUNE_ARGS ?=
 
 .PHONY: venv demo bank-demo test lint bench clean
 
@@ -22,7 +24,7 @@ venv: $(VENV)/.installed-$(EXTRAS)
 # The main job on the embedded default: tune a shipped BabyAI task with PGT, then prove every
 # stored goal still works. Uses its own bank folder (.demo-bank) unless DEMO_BANK is set.
 demo: $(VENV)/.installed-demo
-	GOALBANK_HOME=$(DEMO_BANK) $(VENV)/bin/goalbank tune $(DEMO_TASK) --tag prod
+	GOALBANK_HOME=$(DEMO_BANK) $(VENV)/bin/goalbank tune $(DEMO_TASK) --tag prod $(DEMO_TUNE_ARGS)
 	GOALBANK_HOME=$(DEMO_BANK) $(VENV)/bin/goalbank eval --all --baseline --plot $(DEMO_BANK)/eval.png
 
 bank-demo: $(VENV)/.installed-demo

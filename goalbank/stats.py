@@ -248,7 +248,9 @@ def _wilson_interval(k: int, n: int, confidence: float) -> Estimate:
     denom = 1 + z * z / n
     center = (p + z * z / (2 * n)) / denom
     half = z / denom * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return Estimate(p, max(0.0, center - half), min(1.0, center + half), n, "wilson")
+    # the interval holds p exactly; at 0/n and n/n rounding can put a bound an ulp past it
+    # (1.0 against 0.9999999999999999), which a figure's error bar then refuses as negative
+    return Estimate(p, min(p, max(0.0, center - half)), max(p, min(1.0, center + half)), n, "wilson")
 
 
 # ---------------------------------------------------------------- intervals

@@ -13,6 +13,61 @@ import torch
 
 from goalbank.bank.store import GoalBank
 
+# ---------------------------------------------------------------- running the suite in parallel
+#: A test over this many seconds (setup and call, on an idle 2-core machine) must say why in its
+#: `slow` marker: `@pytest.mark.slow(reason="...")`. The hard cap is pytest-timeout's `timeout`
+#: in pyproject.toml, which fails the test that passes it, whatever the reason.
+BUDGET_S = 60.0
+#: Tests that must not share the machine with each other run on one xdist worker, one at a time
+#: (`--dist loadgroup`): each marker here names its group.
+GROUPED_MARKERS = ("browser", "processes")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under xdist, each worker gets one torch thread: N workers x the default intra-op count
+    would oversubscribe the cores (OpenMP threads spin), slowing every test. Subprocesses that
+    a test starts inherit the same limit through OMP_NUM_THREADS."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        os.environ["OMP_NUM_THREADS"] = "1"
+        torch.set_num_threads(1)
+    config.pluginmanager.register(TestBudget(), "goalbank-test-budget")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        group = next((m for m in GROUPED_MARKERS if item.get_closest_marker(m) is not None), None)
+        if group:
+            item.add_marker(pytest.mark.xdist_group(group))
+        slow = item.get_closest_marker("slow")
+        if slow is not None and slow.kwargs.get("reason"):
+            item.user_properties.append(("over_budget_because", slow.kwargs["reason"]))
+
+
+class TestBudget:
+    """Sums each test's setup and call time (on the controller, from every xdist worker) and
+    names, at the end, each test over BUDGET_S that gives no reason. A list, not a failure: the
+    same test runs longer on a loaded machine, and a budget that failed then would be flaky."""
+
+    __test__ = False  # not a test class
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.excused: set[str] = set()
+
+    def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
+        if report.when in ("setup", "call"):
+            self.seconds[report.nodeid] = self.seconds.get(report.nodeid, 0.0) + report.duration
+        if any(k == "over_budget_because" for k, _ in report.user_properties):
+            self.excused.add(report.nodeid)
+
+    def pytest_terminal_summary(self, terminalreporter) -> None:
+        over = sorted(((s, n) for n, s in self.seconds.items() if s > BUDGET_S and n not in self.excused),
+                      reverse=True)
+        if over:
+            terminalreporter.section(f"over the {BUDGET_S:.0f} s budget, no reason given (tests/conftest.py)")
+            for seconds, nodeid in over:
+                terminalreporter.line(f"{seconds:7.1f} s  {nodeid}")
+
 
 def bank_state(root: Path) -> dict[str, str]:
     """Every state-bearing file and its hash (locks and staging are not state)."""

@@ -24,7 +24,10 @@ CREDENTIALS = {
     "AWS_ACCESS_KEY_ID": "testing",
     "AWS_SECRET_ACCESS_KEY": "testing",
     "AWS_DEFAULT_REGION": "us-east-1",
-    "GOALBANK_S3_TIMEOUT": "3",
+    # generous: moto answers in milliseconds when idle, but a loaded 2-core machine can stall it
+    # for seconds, and a read that timed out 4 times is a failed test (tests that need a timeout
+    # set a short one of their own)
+    "GOALBANK_S3_TIMEOUT": "20",
 }
 
 

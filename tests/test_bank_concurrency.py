@@ -8,7 +8,6 @@ per storage backend. The rest are local-only by nature: they need real processes
 from __future__ import annotations
 
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -21,8 +20,10 @@ import torch
 
 from goalbank.bank.store import GoalBank
 from goalbank.errors import ConflictError, IncompatibleGoalError, LockTimeoutError
+from tests.bank_writer import kill_after_lines
 from tests.conftest import put_goal
 
+pytestmark = pytest.mark.processes  # racing writers, SIGKILLs and lock-wait bounds
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -166,7 +167,7 @@ def test_concurrent_puts_from_many_processes_all_land_with_distinct_versions(tmp
     outs = [p.communicate(timeout=240) for p in procs]
     assert reads > 0
     assert all(p.returncode == 0 for p in procs), [o[1][-2000:] for o in outs]
-    reported = sorted(int(x) for out, _ in outs for x in out.split()[1:])
+    reported = sorted(int(x) for out, _ in outs for x in out.split() if x.isdigit())
     bank = GoalBank(root)
     assert reported == list(range(1, 33)) == bank.versions("obsidian")
     writers = {}
@@ -181,23 +182,22 @@ def test_concurrent_puts_from_many_processes_all_land_with_distinct_versions(tmp
 
 def test_sigkill_at_any_instant_leaves_a_bank_that_verifies(tmp_path: Path) -> None:
     root = tmp_path / "bank"
-    rng = random.Random(0)
     seen = 0
-    for _ in range(8):
+    for k in range(8):
         p = _writer(root, "big", -1, 1_000_000, tag_every=2)  # 4 MB per version: kills land mid-write
-        assert p.stdout.readline().strip() == "ready"
-        time.sleep(rng.uniform(0.05, 0.6))
-        p.send_signal(signal.SIGKILL)
-        p.wait(timeout=30)
+        # lines "1", "t1", "2", "3", "t3", ...: after a version line the kill lands in its tag or
+        # the next put, after a tag line in the next put
+        reported = kill_after_lines(p, 1 + k % 3)
         bank = GoalBank(root)
         report = bank.verify()
         assert report.ok, report.problems
         versions = bank.versions("big")
         assert versions == list(range(1, len(versions) + 1))
+        assert versions[-1] >= reported  # what a writer reported stored survives its death
         for v in versions[-2:]:
             assert bank.get(f"big:v{v}").goal.shape == (1_000_000,)
         seen = len(versions)
-    assert seen >= 3  # the writer made progress between kills
+    assert seen >= 8  # every round stored at least the version it reported
 
 
 def test_lock_waits_then_times_out_with_a_clear_message(bank: GoalBank) -> None:

@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -18,10 +17,11 @@ import torch
 
 from goalbank.bank.store import GoalBank
 from goalbank.errors import ConflictError, GoalbankError, NotFoundError, StorageUnavailableError
+from tests.bank_writer import kill_after_lines, release_together
 from tests.conftest import put_goal, run_cli
 from tests.s3_support import FaultProxy, MotoServer
 
-pytestmark = pytest.mark.s3
+pytestmark = [pytest.mark.s3, pytest.mark.processes]  # writer processes, a stopped server
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -30,10 +30,12 @@ def url(s3_env) -> str:
     return f"s3://{s3_env.new_bucket()}/team/bank"
 
 
-def writer(url: str, task: str, n: int, dim: int, tag_every: int = 0, name: str = "w") -> subprocess.Popen:
+def writer(url: str, task: str, n: int, dim: int, tag_every: int = 0, name: str = "w",
+           wait_for_go: bool = False) -> subprocess.Popen:
+    env = {**os.environ, "BANK_WRITER_WAIT_FOR_GO": "1"} if wait_for_go else None
     return subprocess.Popen(
         [sys.executable, "-m", "tests.bank_writer", url, task, str(n), str(dim), str(tag_every), name],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )
 
 
@@ -51,18 +53,23 @@ def test_the_url_works_for_goalbank_and_every_command(url: str, tmp_path: Path) 
     assert GoalBank(url).aliases("obsidian") == {"prod": 1}
 
 
-def test_eight_processes_times_25_puts_give_200_distinct_versions(url: str) -> None:
-    procs = [writer(url, "obsidian", 25, 64, tag_every=5, name=f"w{k}") for k in range(8)]
-    outs = [p.communicate(timeout=600) for p in procs]
+def test_racing_writer_processes_give_distinct_versions_with_no_gap(url: str) -> None:
+    """Four writer processes racing conditional creates on one task: every put lands once, no
+    version number is lost or taken twice, every alias move is logged. The twin of
+    benchmarks/s3_writers.py (8 processes x 25 puts, results in benchmarks/results/s3_writers.txt):
+    4 x 6 still races: a start barrier releases all four at once, after their imports."""
+    procs = [writer(url, "obsidian", 6, 64, tag_every=2, name=f"w{k}", wait_for_go=True) for k in range(4)]
+    release_together(procs)
+    outs = [p.communicate(timeout=300) for p in procs]
     assert all(p.returncode == 0 for p in procs), [o[1][-1500:] for o in outs]
     bank = GoalBank(url)
-    reported = sorted(int(x) for out, _ in outs for x in out.split()[1:])
-    assert reported == list(range(1, 201)) == bank.versions("obsidian")  # no gap, none lost
+    reported = sorted(int(x) for out, _ in outs for x in out.split() if x.isdigit())
+    assert reported == list(range(1, 25)) == bank.versions("obsidian")  # no gap, none lost
     writers: dict[str, list[int]] = {}
     for info in bank.infos("obsidian"):
         writers.setdefault(info.meta.provenance["writer"], []).append(info.meta.provenance["i"])
-    assert {w: sorted(i) for w, i in writers.items()} == {f"w{k}": list(range(25)) for k in range(8)}
-    assert [e.seq for e in bank.events("obsidian")] == list(range(1, 41))  # 8 x 5 alias moves, all logged
+    assert {w: sorted(i) for w, i in writers.items()} == {f"w{k}": list(range(6)) for k in range(4)}
+    assert [e.seq for e in bank.events("obsidian")] == list(range(1, 13))  # 4 x 3 alias moves, all logged
     assert bank.verify().ok
 
 
@@ -87,20 +94,14 @@ def test_compare_and_swap_races_across_processes_have_exactly_one_winner(url: st
 
 
 def test_sigkill_mid_put_leaves_no_visible_partial_version(url: str) -> None:
-    import random
-
-    rng = random.Random(0)
-    for _ in range(5):
+    for k in range(5):
         p = writer(url, "big", -1, 1_000_000, tag_every=2)  # 4 MB a version: kills land mid-upload
-        assert p.stdout.readline().strip() == "ready"
-        time.sleep(rng.uniform(0.3, 1.2))
-        p.send_signal(signal.SIGKILL)
-        p.wait(timeout=30)
+        reported = kill_after_lines(p, 1 + k % 3)  # right after a stored version or alias move
         bank = GoalBank(url)
         report = bank.verify()
         assert report.ok, report.problems
         versions = bank.versions("big")
-        assert versions == list(range(1, len(versions) + 1))
+        assert versions == list(range(1, len(versions) + 1)) and versions[-1] >= reported
         for v in versions:
             assert bank.get(f"big:v{v}").goal.shape == (1_000_000,)
     assert len(GoalBank(url).versions("big")) >= 2

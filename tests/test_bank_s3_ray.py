@@ -15,7 +15,7 @@ import pytest
 from goalbank.bank.store import GoalBank
 from tests.s3_support import free_port
 
-pytestmark = pytest.mark.s3
+pytestmark = [pytest.mark.s3, pytest.mark.processes]  # a Ray cluster's worker processes
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -201,16 +201,27 @@ def test_the_runnable_blocks_run_in_order(doc: Path, section: str, tmp_path: Pat
             run_block(block, tmp_path)
 
 
+#: The demo's tune at a smaller size: one short iteration. The full-size `make demo` (its defaults,
+#: 10 iterations with the stop rule) is benchmarks/make_demo.py, results in the README.
+SMALL_DEMO = "--iterations 1 --rollouts 60 --eval-episodes 60"
+
+
 @pytest.mark.slow
 def test_make_demo_runs_the_main_job(tmp_path: Path) -> None:
     """The README's first set-up command, on the venv this suite runs in (`make test` built it;
-    `-o` tells make not to reinstall): the shipped task tuned with its defaults, then eval --all."""
+    `-o` tells make not to reinstall): the shipped task tuned, tagged, then eval --all with its
+    plot. What can break here is the Makefile's plumbing, so the tune is small (SMALL_DEMO)."""
     pytest.importorskip("minigrid")
     venv = Path(sys.executable).parent.parent
     bank = tmp_path / "bank"
-    r = subprocess.run(["make", "-o", f"{venv}/.installed-demo", "demo", f"VENV={venv}", f"DEMO_BANK={bank}"],
+    r = subprocess.run(["make", "-o", f"{venv}/.installed-demo", "demo", f"VENV={venv}", f"DEMO_BANK={bank}",
+                        f"DEMO_TUNE_ARGS={SMALL_DEMO}"],
                        cwd=ROOT, capture_output=True, text=True, timeout=1800,
                        env={**os.environ, "COLUMNS": "80", "NO_COLOR": "1"})
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert SMALL_DEMO in r.stdout  # the options reached the tune
     assert (bank / "eval.png").stat().st_size > 1000
-    assert "pickup_blue_box" in r.stdout and "prod" in r.stdout
+    assert "pickup_blue_box" in r.stdout and "Traceback" not in r.stderr
+    from goalbank.bank.store import GoalBank
+
+    assert "prod" in GoalBank(bank).aliases("pickup_blue_box")  # --tag prod reached the tune

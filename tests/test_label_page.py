@@ -127,32 +127,38 @@ def test_label_by_keyboard_and_click_survives_a_killed_server(run_dir: Path, tmp
     assert kinds == ["label", "label", "label", "undo", "label"]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(reason="two label-and-tune rounds and a blind comparison, each a real CLI process and a "
+                  "real page: about ten process starts, the smallest loop with a round from a tuned goal")
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (make test installs it)")
-def test_five_balanced_rounds_through_the_page_store_every_round_and_move_the_goal_the_rater_s_way(
-        tmp_path: Path) -> None:
-    """The whole loop through the page, as docs/labelling.md's five-round balanced rows ran it:
-    label, tune, five rounds from the last tuned goal, then a blind comparison on 400 seeds, on
-    one torch thread (the script's default). Every round stores a goal, every compared seed is
-    answered once, the tuned goal wins more decisive comparisons than it loses (as in all seven
-    five-round runs) and keeps clearer of the walls with a CI above 0 (as in all three seed-0
-    runs). Success, the judged score and the verdict are not asserted: across the seven runs
-    they cleared on some and not on others, so a test of them would test a draw's luck. Nor is
-    the committed file's exact numbers: a different machine may round differently."""
+def test_two_balanced_rounds_through_the_page_store_a_goal_each_and_compare_every_seed_once(tmp_path: Path) -> None:
+    """The whole people-ranked loop through the page, at the smallest size that still has a
+    round starting from a tuned goal: label, tune, a second round from that goal, then a blind
+    comparison of the last goal with the prompt, one torch thread (the script's default). Every
+    round stores a goal from the one before, its labels are the ones tuned on, every compared
+    seed is answered once and the decisive answers add up, and the ratings land in the bank.
+
+    Which way the goal moves is a five-round property: benchmarks/people_ranked.py --rounds 5
+    --episodes 400 (docs/labelling.md; results in benchmarks/results/people_ranked_5rounds_*.json,
+    where the tuned goal won more decisive comparisons than it lost in all seven runs). At two
+    rounds it went either way (15 won, 12 lost at 40 episodes; 28 won, 39 lost at 100:
+    benchmarks/results/people_ranked_2rounds_balanced_{40,100}.json, run beside other work), so
+    asserting a direction here would test a draw's luck."""
     import json
 
     out = tmp_path / "result.json"
     root = Path(__file__).resolve().parents[1]
-    r = subprocess.run([sys.executable, str(root / "benchmarks" / "people_ranked.py"), "--rounds", "5", "--rollouts",
-                        "40", "--labels", "120", "--episodes", "400", "--seed", "0", "--pairs", "balanced",
-                        "--out", str(out)], capture_output=True, text=True, timeout=1800)
+    r = subprocess.run([sys.executable, str(root / "benchmarks" / "people_ranked.py"), "--rounds", "2", "--rollouts",
+                        "40", "--labels", "60", "--episodes", "40", "--seed", "0", "--pairs", "balanced",
+                        "--out", str(out)], capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(out.read_text())
-    assert result["threads"] == 1 and [row["version"] for row in result["rounds"]] == [2, 3, 4, 5, 6]
-    assert result["tuning_labels"] == 5 * 120 and result["comparisons"] == 400
-    assert result["hidden_criterion"]["clearance"]["tuned - prompt"]["lo"] > 0, result["hidden_criterion"]
+    assert result["threads"] == 1 and [row["version"] for row in result["rounds"]] == [2, 3]
+    assert [row["from"] for row in result["rounds"]] == ["prompt", "clear_of_walls:v2"]
+    assert result["tuning_labels"] == 2 * 60 and result["comparisons"] == 40
+    assert result["versions"] == ["clear_of_walls:v1", "clear_of_walls:v3"]
+    assert set(result["hidden_criterion"]) == {"judged", "clearance", "success"}
     (row,) = result["ratings"]["people_ranked"]
     (against,) = row["against"].values()
-    assert against["games"] == 400
+    assert against["games"] == 40
     d = against["decisive"]
-    assert d["won"] + d["lost"] + d["draws"] == 400 and d["won"] > d["lost"], d
+    assert d["won"] + d["lost"] + d["draws"] == 40 and 0 <= d["sign_test_p"] <= 1, d

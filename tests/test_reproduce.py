@@ -26,6 +26,7 @@ def reproduce_cli(*args: str, timeout: int = 2400) -> subprocess.CompletedProces
 
 
 @pytest.mark.slow
+@pytest.mark.processes
 def test_reproduce_quick_on_two_workers_writes_the_whole_report_and_a_rerun_redoes_nothing(tmp_path: Path) -> None:
     from goalbank.reproduce.registry import EXPERIMENTS
 
@@ -332,6 +333,7 @@ def test_config_json_keeps_the_command_that_made_the_folder_and_lists_every_late
     assert config["torch_threads"] == [before]
 
 
+@pytest.mark.processes
 def test_a_cell_another_live_process_holds_is_busy_until_that_process_dies(tmp_path: Path) -> None:
     from goalbank.reproduce.cells import CellBusy, CellStore
 
@@ -354,6 +356,7 @@ def test_a_cell_another_live_process_holds_is_busy_until_that_process_dies(tmp_p
     assert cells.computed == ["gain-0"]
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("sigint", ["default", "ignored"])  # "ignored": a shell script's background job (`cmd &`)
 def test_stopping_the_command_stops_its_other_workers(tmp_path: Path, sigint: str) -> None:
     """SIGTERM to `goalbank reproduce --workers 2` unwinds as Ctrl-C does: no worker outlives it,

@@ -107,6 +107,15 @@ def test_wilson_interval_at_zero_successes_is_not_degenerate() -> None:
     assert est.hi == pytest.approx(z * z / (20 + z * z), abs=1e-6)
 
 
+def test_a_wilson_interval_always_holds_its_own_rate() -> None:
+    """At 0/n and n/n the bounds used to land an ulp past the rate (40/40: hi 0.9999999999999999),
+    and `goalbank tune`'s figure then crashed on a negative error bar."""
+    for n in range(1, 301):
+        for k in range(n + 1):
+            e = mean_ci([1.0] * k + [0.0] * (n - k))
+            assert e.lo <= e.mean <= e.hi, (k, n, e.lo, e.mean, e.hi)
+
+
 def test_t_interval_matches_hand_computation() -> None:
     values = [2.0, 4.0, 4.0, 5.0, 7.0, 8.0]  # mean 5, squared deviations sum to 24
     est = mean_ci(values)
