@@ -38,21 +38,26 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         group = next((m for m in GROUPED_MARKERS if item.get_closest_marker(m) is not None), None)
         if group:
             item.add_marker(pytest.mark.xdist_group(group))
-        slow = item.get_closest_marker("slow")
-        if slow is not None and slow.kwargs.get("reason"):
-            item.user_properties.append(("over_budget_because", slow.kwargs["reason"]))
 
 
 class TestBudget:
     """Sums each test's setup and call time (on the controller, from every xdist worker) and
-    names, at the end, each test over BUDGET_S that gives no reason. A list, not a failure: the
-    same test runs longer on a loaded machine, and a budget that failed then would be flaky."""
+    names, at the end, each test over the budget that gives no reason. A list, not a failure:
+    the same test runs longer on a loaded machine, and a budget that failed then would be flaky."""
 
     __test__ = False  # not a test class
 
-    def __init__(self) -> None:
+    def __init__(self, budget_s: float = BUDGET_S) -> None:
+        self.budget_s = budget_s
         self.seconds: dict[str, float] = {}
         self.excused: set[str] = set()
+
+    def pytest_collection_modifyitems(self, items: list[pytest.Item]) -> None:
+        """A `slow(reason=...)` marker travels to the controller in the test's report."""
+        for item in items:
+            reason = next((m.kwargs["reason"] for m in item.iter_markers("slow") if m.kwargs.get("reason")), None)
+            if reason:
+                item.user_properties.append(("over_budget_because", reason))
 
     def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
         if report.when in ("setup", "call"):
@@ -61,10 +66,10 @@ class TestBudget:
             self.excused.add(report.nodeid)
 
     def pytest_terminal_summary(self, terminalreporter) -> None:
-        over = sorted(((s, n) for n, s in self.seconds.items() if s > BUDGET_S and n not in self.excused),
+        over = sorted(((s, n) for n, s in self.seconds.items() if s > self.budget_s and n not in self.excused),
                       reverse=True)
         if over:
-            terminalreporter.section(f"over the {BUDGET_S:.0f} s budget, no reason given (tests/conftest.py)")
+            terminalreporter.section(f"over the {self.budget_s:g} s budget, no reason given (tests/conftest.py)")
             for seconds, nodeid in over:
                 terminalreporter.line(f"{seconds:7.1f} s  {nodeid}")
 

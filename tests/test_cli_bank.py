@@ -159,7 +159,9 @@ def test_list_fits_80_columns_and_wide_shows_everything(filled: GoalBank) -> Non
 
     for args in (["list"], ["list", "obsidian"]):
         narrow = run_cli(*args, bank=filled.root, env={"COLUMNS": "80"}).stdout
-        assert max(len(line) for line in narrow.splitlines()) <= 80
+        header, *table = narrow.splitlines()
+        assert header.endswith(str(filled.location)) or header.endswith(f"({filled.location})")  # whole, to copy
+        assert max(len(line) for line in table) <= 80
         assert "obsidian" in narrow and not re.search(r"\d\.\d*\s*│\s*\n", narrow)
         rows = [line for line in narrow.splitlines() if line.startswith("│")]
         assert all(re.search(r"│ [0-9.\-]+ |│ - ", row) or "μ" in row for row in rows if "0." in row)

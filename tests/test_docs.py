@@ -188,11 +188,25 @@ def run_block(block: Block, sandbox: Path) -> None:
         raise AssertionError(f"{block.where()}: a `run` block must be bash or python, not {block.lang!r}")
 
 
+#: Sections whose blocks take over the suite's 60 s budget, and why that is their size.
+OVER_BUDGET = {
+    "Your first hour: your own task, tuned, scored, evaluated and run from Python":
+        "a newcomer's first hour as typed: a score, a one-iteration tune with the default rollouts, an "
+        "eval and an episode, each a fresh process (about 70 s on two cores)",
+}
+
+
+def section_param(doc: Path, section: str):
+    slug = re.sub(r"[^a-z0-9]+", "-", section.lower()).strip("-")
+    why = OVER_BUDGET.get(section)
+    return pytest.param(doc, section, id=f"{doc.name}#{slug}", marks=[pytest.mark.slow(reason=why)] if why else [])
+
+
 SECTIONS = sorted({(b.doc, b.section) for b in ALL if b.kind in ("run", "write")})
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("doc, section", SECTIONS, ids=[f"{d.name}#{re.sub(r'[^a-z0-9]+', '-', s.lower()).strip('-')}" for d, s in SECTIONS])
+@pytest.mark.parametrize("doc, section", [section_param(d, s) for d, s in SECTIONS])
 def test_the_runnable_blocks_run_in_order(doc: Path, section: str, tmp_path: Path) -> None:
     pytest.importorskip("minigrid")
     (tmp_path / "work").mkdir()
