@@ -44,10 +44,11 @@ def summary_table(report: Any) -> Table:
         table.add_column(col, no_wrap=col != "version")
     versions = [
         f"v{report.prompt_version}" if report.prompt_version else "-",
+        *([f"v{report.start_version}"] if report.start_eval else []),
         *[f"v{it['version']}" if it.get("version") else it.get("outcome", "-") for it in report.iterations],
     ]
     for split in report.baseline:
-        for row, version in zip(report.comparison(split), versions, strict=False):
+        for row, version in zip(report.table_rows(split), versions, strict=False):
             e, d = row["estimate"], row["diff"]
             table.add_row(
                 split,
@@ -64,11 +65,26 @@ def summary_notes(report: Any) -> list[str]:
     notes = []
     for split in report.baseline:
         counts: dict[int, list[str]] = {}
-        for row in report.comparison(split):
+        for row in report.table_rows(split):
             counts.setdefault(int(row.get("episodes", row["estimate"].n)), []).append(row["stage"])
         parts = [f"{', '.join(stages)}: {n:,}" for n, stages in counts.items()]
         notes.append(f"{split} episodes per row: " + "; ".join(parts))
     return notes
+
+
+def start_gain_line(report: Any) -> str | None:
+    """PGT's own share when the run started elsewhere than the prompt: the last row's gain over
+    the start, beside the table's gain over the prompt (which the start may have made alone)."""
+    parts = []
+    for split in report.baseline:
+        rows = report.table_rows(split)
+        if "diff_vs_start" in rows[-1]:
+            d = rows[-1]["diff_vs_start"]
+            parts.append(f"{split} {d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]")
+    if not parts:
+        return None
+    last = report.table_rows(next(iter(report.baseline)))[-1]["stage"]
+    return f"PGT's own gain, {last} over the start ({report.start.get('label', '')}):\n  " + "; ".join(parts)
 
 
 def final_goal_line(report: Any) -> str:
@@ -267,6 +283,8 @@ def print_report(report: Any, plot: Path | None, json_out: bool) -> None:
     console.print(summary_table(report))
     for line in summary_notes(report):
         console.print(line, highlight=False)
+    if (gain := start_gain_line(report)) is not None:
+        console.print(gain, highlight=False, markup=False)  # the label quotes the user's phrase
     console.print(final_goal_line(report), highlight=False, markup=False)  # the label quotes the user's prompt
     for note in report.notes:
         if not note.startswith("pre-flight:"):  # printed once, when the run began

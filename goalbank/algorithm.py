@@ -345,7 +345,7 @@ def store_start(bank: Any, ctx: TuningContext, run: RunFolder, report: TuneRepor
     if version is None:
         version = store_stage(bank, ctx, goal, method="start", metrics=split_metrics(evals), parent=parent,
                               iteration=0, provenance={"start": report.start, "run_dir": str(run.path), "iteration": 0})
-    report.start_version = version
+    report.start_version, report.start_eval = version, evals
     ctx.log(f"stored {ctx.spec.name}:v{version}: the starting point ({report.start.get('label', '')})")
     return evals, version
 

@@ -22,6 +22,7 @@ class TuneReport:
     preflight: dict[str, Any] = field(default_factory=dict)
     start: dict[str, Any] = field(default_factory=dict)  # the starting point chosen before iteration 1
     start_version: int | None = None  # the start's own version, when it is not the prompt
+    start_eval: dict[str, SplitResult] = field(default_factory=dict)  # its held-out scores, when stored
     from_version: int | None = None  # the stored goal a `--from` run started from
     stopped: str = ""  # why the loop ended (budget, no significant gain, nothing to prefer, ...)
     tagged: str | None = None
@@ -46,6 +47,30 @@ class TuneReport:
                 }
             )
         return rows
+
+    def start_row(self, split: str) -> dict[str, Any] | None:
+        """The stored starting point against the prompt on paired seeds (None: it was the prompt)."""
+        if split not in self.start_eval:
+            return None
+        r, base = self.start_eval[split], self.baseline[split]
+        b = base.values[: len(r.values)]
+        return {"stage": "start", "estimate": r.estimate, "diff": paired_diff_ci(r.values, b),
+                "p": paired_test(r.values, b), "episodes": len(r.values)}
+
+    def table_rows(self, split: str) -> list[dict[str, Any]]:
+        """What a person reads: `comparison` with the starting point's row after the prompt's
+        when the run did not start from the prompt, and each iteration's gain over that start
+        (`diff_vs_start`, paired on the seeds both were scored on): PGT's own share of the gain."""
+        rows = self.comparison(split)
+        start = self.start_row(split)
+        if start is None:
+            return rows
+        s = self.start_eval[split].values
+        for row, ev in zip(rows[1:], self.evals, strict=True):
+            v = ev[split].values
+            n = min(len(v), len(s))
+            row["diff_vs_start"] = paired_diff_ci(v[:n], s[:n])
+        return [rows[0], start, *rows[1:]]
 
     @property
     def final_version(self) -> int | None:
@@ -79,8 +104,9 @@ class TuneReport:
                         "estimate": r["estimate"].to_dict(),
                         "diff_vs_prompt": r["diff"].to_dict() if r["diff"] else None,
                         "p": r["p"],
+                        **({"diff_vs_start": r["diff_vs_start"].to_dict()} if "diff_vs_start" in r else {}),
                     }
-                    for r in self.comparison(s)
+                    for r in self.table_rows(s)
                 ]
                 for s in self.baseline
             },
@@ -98,15 +124,14 @@ def plot_iterations(report: TuneReport, path: Path) -> Path | None:
         return None
     fig, ax = plt.subplots(figsize=(5, 3.4))
     for split, color in zip(report.baseline, ("black", "saddlebrown", "tab:blue", "tab:green"), strict=False):
-        rows = report.comparison(split)
+        rows = report.table_rows(split)
         xs = list(range(len(rows)))
         m = [r["estimate"].mean for r in rows]
         lo = [r["estimate"].mean - r["estimate"].lo for r in rows]
         hi = [r["estimate"].hi - r["estimate"].mean for r in rows]
         ax.errorbar(xs, m, yerr=[lo, hi], marker="o", capsize=3, color=color, label=split)
-    ax.set_xticks(
-        range(len(report.evals) + 1), ["prompt", *[f"it {i}" for i in range(1, len(report.evals) + 1)]]
-    )
+    stages = [r["stage"].replace("iter ", "it ") for r in report.table_rows(next(iter(report.baseline)))]
+    ax.set_xticks(range(len(stages)), stages)
     ax.set_title(f"PGT on {report.task}")
     ax.set_ylabel("score (95% CI)")
     ax.legend()

@@ -63,6 +63,8 @@ def test_tune_names_a_kept_starting_point_as_the_tasks_goal(tmp_path: Path) -> N
     infos = GoalBank(tmp_path / "b").infos("toy_left")
     assert [i.meta.method for i in infos] == ["prompt", "start"]
     assert f"goal: toy_left:v{infos[-1].meta.version} (the starting point, canonical 'left')" in r.stdout
+    assert re.search(rf"^\s+id\s+start\s+\d\.\d{{3}} .* v{infos[-1].meta.version}\s*$", r.stdout, re.M)  # its row
+    assert "PGT's own gain, iter 2 over the start (canonical 'left'):\n  id +0.000 [+0.000, +0.000]" in r.stdout
 
 
 def test_tune_bad_input(tmp_path: Path) -> None:

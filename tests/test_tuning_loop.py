@@ -188,6 +188,13 @@ def test_a_start_that_already_succeeds_is_stored_tagged_and_kept(tmp_path: Path)
     final = report.comparison("id")[-1]
     assert final["estimate"].mean > report.baseline["id"].estimate.mean and final["diff"].lo > 0
     assert report.tagged == f"toy_canon:v{start.meta.version}"
+    rows = report.table_rows("id")  # the start has its own row, and PGT's share is shown apart
+    assert [r["stage"] for r in rows] == ["prompt", "start", "iter 1"]
+    assert rows[1]["estimate"] == report.start_eval["id"].estimate and rows[1]["diff"].lo > 0
+    assert rows[-1]["diff_vs_start"].mean == 0  # the iteration kept the start: PGT added nothing
+    dumped = report.to_dict()["comparison"]["id"]
+    assert [r["stage"] for r in dumped] == ["prompt", "start", "iter 1"] and "diff_vs_start" in dumped[-1]
+    assert [r["stage"] for r in report.comparison("id")] == ["prompt", "iter 1"]  # what tagging reads
     assert bank.resolve("toy_canon@prod") == ("toy_canon", start.meta.version)
     again = tune(spec, ToyAdapter(), bank, cfg, tag="prod", log=lambda m: None)  # a re-run stores nothing twice
     assert len(bank.infos("toy_canon")) == 2 and again.start_version == start.meta.version
