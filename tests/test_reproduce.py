@@ -26,8 +26,8 @@ def reproduce_cli(*args: str, timeout: int = 2400) -> subprocess.CompletedProces
 
 
 @pytest.mark.slow(reason="every experiment of the paper end to end at the smallest budget that gives each a "
-                  "table (--quick), on two workers, then a rerun: about 135 s idle, 160 s beside another test")
-@pytest.mark.timeout(1200)  # 341 s measured with a CPU-bound process beside the suite: twice the cap's margin
+                  "table (--quick), on two workers, then a rerun: about 90 s alone, 120 s beside another test")
+@pytest.mark.timeout(1200)  # at the old quick size, 341 s with a CPU-bound process beside the suite
 @pytest.mark.processes
 def test_reproduce_quick_on_two_workers_writes_the_whole_report_and_a_rerun_redoes_nothing(tmp_path: Path) -> None:
     from goalbank.reproduce.registry import EXPERIMENTS

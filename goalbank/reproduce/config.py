@@ -105,9 +105,9 @@ def quick_config() -> ReproduceConfig:
     return replace(
         ReproduceConfig(),
         tasks=("pickup_blue_box",), no_room_tasks=("goto_grey_key",), seeds=(0,), iterations=1,
-        rollouts=60, min_winners=0, max_iteration_rollouts=60, epochs=5, max_epochs=10, eval_episodes=40, val_episodes=30,
-        sweep_episodes=30, envs=16, goal_lrs=(3e-3,), weight_lrs=(1e-4,), peft_lrs=(1e-3,), betas=(0.6,),
-        ipo_taus=(0.3,), slic_deltas=(1.0,), sample_rollouts=(30, 60),
+        rollouts=40, min_winners=0, max_iteration_rollouts=40, epochs=5, max_epochs=10, eval_episodes=30, val_episodes=20,
+        sweep_episodes=20, envs=16, goal_lrs=(3e-3,), weight_lrs=(1e-4,), peft_lrs=(1e-3,), betas=(0.6,),
+        ipo_taus=(0.3,), slic_deltas=(1.0,), sample_rollouts=(20, 40),
         robustness={"pickup_blue_box": ("collect the blue cube", "grab the azure crate")},
         continual_tasks=("pickup_blue_box", "pickup_red_ball"), cl_strengths=(1.0,), multitask_tasks=("pickup_blue_box", "pickup_red_ball"),
         quick=True,
