@@ -192,7 +192,7 @@ def run_block(block: Block, sandbox: Path) -> None:
 OVER_BUDGET = {
     "Your first hour: your own task, tuned, scored, evaluated and run from Python":
         "a newcomer's first hour as typed: a score, a one-iteration tune with the default rollouts, an "
-        "eval and an episode, each a fresh process (about 70 s on two cores)",
+        "eval and an episode, each a fresh process (70-95 s on two cores)",
 }
 
 

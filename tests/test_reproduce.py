@@ -26,7 +26,7 @@ def reproduce_cli(*args: str, timeout: int = 2400) -> subprocess.CompletedProces
 
 
 @pytest.mark.slow(reason="every experiment of the paper end to end at the smallest budget that gives each a "
-                  "table (--quick), on two workers, then a rerun: about 90 s alone, 120 s beside another test")
+                  "table (--quick), on two workers, then a rerun: about 85 s alone, 117-136 s beside other tests")
 @pytest.mark.timeout(1200)  # at the old quick size, 341 s with a CPU-bound process beside the suite
 @pytest.mark.processes
 def test_reproduce_quick_on_two_workers_writes_the_whole_report_and_a_rerun_redoes_nothing(tmp_path: Path) -> None:
