@@ -1,8 +1,9 @@
 """A real writer process for the concurrency and crash tests: `python -m tests.bank_writer`.
 
-Prints `ready` (then, with BANK_WRITER_WAIT_FOR_GO set, waits for a `go` line on stdin), then one line per stored version (`N`) and per alias move (`tN`), each only
-once it is durable: the crash tests kill it right after a chosen line, a barrier rather than a
-sleep, so the kill lands in the next put or tag however loaded the machine is."""
+Prints `ready` (then, with BANK_WRITER_WAIT_FOR_GO set, waits for a `go` line on stdin), then
+one line per stored version (`N`) and per alias move (`tN`), each only once it is durable: the
+crash tests kill it right after a chosen line, a barrier rather than a sleep, so the kill lands
+in the next put or tag however loaded the machine is."""
 
 from __future__ import annotations
 
