@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -21,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.s3_support and tests.bank_writer
 
 from goalbank.bank.store import GoalBank
-from tests.bank_writer import release_together
+from tests.bank_writer import release_together, spawn_writer
 from tests.s3_support import MotoServer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,10 +37,7 @@ def main() -> None:
     try:
         os.environ.update(server.env())
         url = f"s3://{server.new_bucket()}/team/bank"
-        env = {**os.environ, "BANK_WRITER_WAIT_FOR_GO": "1"}
-        procs = [subprocess.Popen([sys.executable, "-m", "tests.bank_writer", url, "obsidian", str(args.puts), "64",
-                                   str(args.tag_every), f"w{k}"], cwd=ROOT, stdin=subprocess.PIPE,
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        procs = [spawn_writer(url, "obsidian", args.puts, 64, args.tag_every, f"w{k}", wait_for_go=True)
                  for k in range(args.writers)]
         release_together(procs)
         t0 = time.perf_counter()

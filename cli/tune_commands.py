@@ -75,15 +75,14 @@ def summary_notes(report: Any) -> list[str]:
 def start_gain_line(report: Any) -> str | None:
     """PGT's own share when the run started elsewhere than the prompt: the last row's gain over
     the start, beside the table's gain over the prompt (which the start may have made alone)."""
-    parts = []
+    parts, last = [], ""
     for split in report.baseline:
-        rows = report.table_rows(split)
-        if "diff_vs_start" in rows[-1]:
-            d = rows[-1]["diff_vs_start"]
+        *_, last_row = report.table_rows(split)
+        if "diff_vs_start" in last_row:
+            d, last = last_row["diff_vs_start"], last_row["stage"]
             parts.append(f"{split} {d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]")
     if not parts:
         return None
-    last = report.table_rows(next(iter(report.baseline)))[-1]["stage"]
     return f"PGT's own gain, {last} over the start ({report.start.get('label', '')}):\n  " + "; ".join(parts)
 
 

@@ -123,6 +123,7 @@ def plot_iterations(report: TuneReport, path: Path) -> Path | None:
     except ImportError:
         return None
     fig, ax = plt.subplots(figsize=(5, 3.4))
+    rows: list[dict[str, Any]] = []
     for split, color in zip(report.baseline, ("black", "saddlebrown", "tab:blue", "tab:green"), strict=False):
         rows = report.table_rows(split)
         xs = list(range(len(rows)))
@@ -130,8 +131,7 @@ def plot_iterations(report: TuneReport, path: Path) -> Path | None:
         lo = [r["estimate"].mean - r["estimate"].lo for r in rows]
         hi = [r["estimate"].hi - r["estimate"].mean for r in rows]
         ax.errorbar(xs, m, yerr=[lo, hi], marker="o", capsize=3, color=color, label=split)
-    stages = [r["stage"].replace("iter ", "it ") for r in report.table_rows(next(iter(report.baseline)))]
-    ax.set_xticks(range(len(stages)), stages)
+    ax.set_xticks(range(len(rows)), [r["stage"].replace("iter ", "it ") for r in rows])  # every split has these stages
     ax.set_title(f"PGT on {report.task}")
     ax.set_ylabel("score (95% CI)")
     ax.legend()

@@ -11,10 +11,23 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import torch
 
 from goalbank.bank.store import GoalBank
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def spawn_writer(bank: str | Path, task: str, n: int, dim: int, tag_every: int = 0, name: str = "w",
+                 wait_for_go: bool = False) -> subprocess.Popen:
+    """This module as a process writing `n` puts (-1: until killed) of `dim` floats to `bank`."""
+    env = {**os.environ, "BANK_WRITER_WAIT_FOR_GO": "1"} if wait_for_go else None
+    return subprocess.Popen(
+        [sys.executable, "-m", "tests.bank_writer", str(bank), task, str(n), str(dim), str(tag_every), name],
+        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )
 
 
 def release_together(procs: list[subprocess.Popen]) -> None:

@@ -20,11 +20,10 @@ import torch
 
 from goalbank.bank.store import GoalBank
 from goalbank.errors import ConflictError, IncompatibleGoalError, LockTimeoutError
-from tests.bank_writer import kill_after_lines
+from tests.bank_writer import kill_after_lines, spawn_writer
 from tests.conftest import put_goal
 
 pytestmark = pytest.mark.processes  # racing writers, SIGKILLs and lock-wait bounds
-ROOT = Path(__file__).resolve().parents[1]
 
 
 # ---------------------------------------------------------------- contract: every backend, threads
@@ -145,19 +144,9 @@ def test_a_failed_write_releases_the_lock(backend_bank: GoalBank) -> None:
 # ---------------------------------------------------------------- local only: processes and flock
 
 
-def _writer(root: Path, task: str, n: int, dim: int, tag_every: int = 0, name: str = "w") -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "tests.bank_writer", str(root), task, str(n), str(dim), str(tag_every), name],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-
-
 def test_concurrent_puts_from_many_processes_all_land_with_distinct_versions(tmp_path: Path) -> None:
     root = tmp_path / "bank"
-    procs = [_writer(root, "obsidian", 8, 200_000, tag_every=3, name=f"w{k}") for k in range(4)]
+    procs = [spawn_writer(root, "obsidian", 8, 200_000, tag_every=3, name=f"w{k}") for k in range(4)]
     reads = 0
     reader = GoalBank(root)
     while any(p.poll() is None for p in procs):  # readers never see a torn file, and need no lock
@@ -184,7 +173,7 @@ def test_sigkill_at_any_instant_leaves_a_bank_that_verifies(tmp_path: Path) -> N
     root = tmp_path / "bank"
     seen = 0
     for k in range(8):
-        p = _writer(root, "big", -1, 1_000_000, tag_every=2)  # 4 MB per version: kills land mid-write
+        p = spawn_writer(root, "big", -1, 1_000_000, tag_every=2)  # 4 MB per version: kills land mid-write
         # lines "1", "t1", "2", "3", "t3", ...: after a version line the kill lands in its tag or
         # the next put, after a tag line in the next put
         reported = kill_after_lines(p, 1 + k % 3)

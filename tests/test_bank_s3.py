@@ -17,7 +17,7 @@ import torch
 
 from goalbank.bank.store import GoalBank
 from goalbank.errors import ConflictError, GoalbankError, NotFoundError, StorageUnavailableError
-from tests.bank_writer import kill_after_lines, release_together
+from tests.bank_writer import kill_after_lines, release_together, spawn_writer
 from tests.conftest import put_goal, run_cli
 from tests.s3_support import FaultProxy, MotoServer
 
@@ -28,15 +28,6 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def url(s3_env) -> str:
     return f"s3://{s3_env.new_bucket()}/team/bank"
-
-
-def writer(url: str, task: str, n: int, dim: int, tag_every: int = 0, name: str = "w",
-           wait_for_go: bool = False) -> subprocess.Popen:
-    env = {**os.environ, "BANK_WRITER_WAIT_FOR_GO": "1"} if wait_for_go else None
-    return subprocess.Popen(
-        [sys.executable, "-m", "tests.bank_writer", url, task, str(n), str(dim), str(tag_every), name],
-        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-    )
 
 
 def test_the_url_works_for_goalbank_and_every_command(url: str, tmp_path: Path) -> None:
@@ -58,7 +49,7 @@ def test_racing_writer_processes_give_distinct_versions_with_no_gap(url: str) ->
     version number is lost or taken twice, every alias move is logged. The twin of
     benchmarks/s3_writers.py (8 processes x 25 puts, results in benchmarks/results/s3_writers.txt):
     4 x 6 still races: a start barrier releases all four at once, after their imports."""
-    procs = [writer(url, "obsidian", 6, 64, tag_every=2, name=f"w{k}", wait_for_go=True) for k in range(4)]
+    procs = [spawn_writer(url, "obsidian", 6, 64, tag_every=2, name=f"w{k}", wait_for_go=True) for k in range(4)]
     release_together(procs)
     outs = [p.communicate(timeout=300) for p in procs]
     assert all(p.returncode == 0 for p in procs), [o[1][-1500:] for o in outs]
@@ -95,7 +86,7 @@ def test_compare_and_swap_races_across_processes_have_exactly_one_winner(url: st
 
 def test_sigkill_mid_put_leaves_no_visible_partial_version(url: str) -> None:
     for k in range(5):
-        p = writer(url, "big", -1, 1_000_000, tag_every=2)  # 4 MB a version: kills land mid-upload
+        p = spawn_writer(url, "big", -1, 1_000_000, tag_every=2)  # 4 MB a version: kills land mid-upload
         reported = kill_after_lines(p, 1 + k % 3)  # right after a stored version or alias move
         bank = GoalBank(url)
         report = bank.verify()
